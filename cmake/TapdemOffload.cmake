@@ -1,0 +1,20 @@
+# Compile and link flags for the kernels: GCC nvptx offload when TAPDEM_OFFLOAD, host threads otherwise.
+# With gcc-12-offload-nvptx installed, plain -fopenmp also offloads target regions, so host builds
+# must say -foffload=disable; sm_80 is GCC 12's newest ISA and CUDA 13's ptxas rejects the default.
+if(TAPDEM_OFFLOAD)
+  set(TAPDEM_KERNEL_FLAGS -foffload=nvptx-none "-foffload-options=nvptx-none=-march=sm_80"
+      -fcf-protection=none -fno-stack-protector)
+  set(TAPDEM_KERNEL_LINK -fopenmp ${TAPDEM_KERNEL_FLAGS} -no-pie)
+  set(TAPDEM_OFFLOAD_DEFINE TAPDEM_OFFLOAD=1)
+else()
+  set(TAPDEM_KERNEL_FLAGS -foffload=disable)
+  set(TAPDEM_KERNEL_LINK -foffload=disable)
+  set(TAPDEM_OFFLOAD_DEFINE TAPDEM_OFFLOAD=0)
+endif()
+
+# Every executable that links the kernels calls this so the offload image is linked in.
+function(tapdem_executable target)
+  if(TAPDEM_OFFLOAD)
+    set_target_properties(${target} PROPERTIES POSITION_INDEPENDENT_CODE OFF)
+  endif()
+endfunction()

@@ -1,0 +1,184 @@
+// The engine's host side: owns every particle and contact buffer (device-resident under offload),
+// picks the kernel instance for the scene's features, and advances the state step by step.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "host/material.hpp"
+#include "kernels/forces.hpp"
+#include "kernels/integrate.hpp"
+#include "kernels/neighbor.hpp"
+#include "kernels/reduce.hpp"
+
+namespace tapdem {
+
+// Initial grains: positions, radii, ids (velocities optional, zero if empty).
+struct GrainSet {
+  std::vector<double> x, y, z, radius;
+  std::vector<double> vx, vy, vz, wx, wy, wz;
+  std::vector<std::int32_t> id;
+  std::size_t size() const { return x.size(); }
+};
+
+// Prescribed container motion: a half-sine displacement z = A sin(omega (t - t0)) for
+// 0 <= t - t0 <= pi/omega, at rest (z = 0) otherwise.
+struct ContainerMotion {
+  double amplitude = 0, omega = 0, t_start = 0;
+  bool active = false;
+  double z(double t) const;
+  double v(double t) const;
+  bool finished(double t) const;
+};
+
+struct EngineConfig {
+  Material grain, wall;
+  bool liggghts_tangential = false;  // Coulomb limit on the spring only (LIGGGHTS 3.8)
+  double gravity = 9.81;             // along -z
+  double container_radius = 0.012;
+  bool side_wall = true;
+  bool lid = false;
+  double lid_height = 0.6;
+  bool moving_walls = true;      // false: the container never moves (scene has no taps)
+  double dt = 0;                 // 0: automatic (derive_time_step)
+  bool dt_override = false;      // accept a dt above the stability bound
+  double v_max = 1.0;            // largest impact speed the scene can produce (m/s)
+  double skin = 0;               // 0: a quarter of the largest diameter
+  int reorder_every = 10;        // reorder arrays in cell order every k-th rebuild (0: never)
+  int guard_every = 200;         // steps between health checks (0: never)
+  double guard_max_overlap = 0.25;  // largest overlap / radius accepted
+  double guard_speed_factor = 10;   // grains faster than this x v_max are unphysical
+  bool tally = false;               // per-grain energy ledger
+  bool use_device = true;           // run on the GPU when the build and the machine have one
+  int initial_stride = 32;          // neighbor slots per grain (grows on overflow)
+};
+
+struct EngineStats {
+  std::int64_t steps = 0, rebuilds = 0, reorders = 0, overflows = 0;
+};
+
+class System {
+ public:
+  System(const EngineConfig& cfg, const GrainSet& grains);
+  ~System();
+  System(const System&) = delete;
+  System& operator=(const System&) = delete;
+
+  void step();
+  void run(std::int64_t n) {
+    for (std::int64_t k = 0; k < n; ++k) step();
+  }
+
+  // Container motion from the current time on (a tap), and its state.
+  void start_tap(double amplitude, double omega);
+  bool tap_finished() const { return !motion_.active || motion_.finished(time()); }
+  const ContainerMotion& motion() const { return motion_; }
+  double container_z() const { return box_.z_floor; }
+  double container_vz() const { return box_.vz; }
+
+  double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
+  double dt() const { return dt_; }
+  const TimeStep& time_step() const { return ts_; }
+  const Features& features() const { return feat_; }
+  const EngineConfig& config() const { return cfg_; }
+  const EngineStats& stats() const { return stats_; }
+  index_t size() const { return n_; }
+  index_t stride() const { return stride_[cur_]; }
+  bool on_device() const { return on_device_; }
+
+  // Reductions (deterministic for any thread count).
+  void kinetic_energy(double& trans, double& rot);
+  // Per-label sums (see label_energies in kernels/reduce.hpp); labels set by set_labels.
+  void set_labels(const std::vector<std::int32_t>& label_by_id, int n_labels);
+  std::vector<double> label_energies(double z_ref);
+  int n_labels() const { return n_labels_; }
+
+  // Copies the state to the host arrays (a no-op without a device) and gives read access.
+  void sync_to_host();
+  const std::vector<real>& x() const { return x_; }
+  const std::vector<real>& y() const { return y_; }
+  const std::vector<real>& z() const { return z_; }
+  const std::vector<real>& vx() const { return vx_; }
+  const std::vector<real>& vy() const { return vy_; }
+  const std::vector<real>& vz() const { return vz_; }
+  const std::vector<real>& wx() const { return wx_; }
+  const std::vector<real>& wy() const { return wy_; }
+  const std::vector<real>& wz() const { return wz_; }
+  const std::vector<real>& fx() const { return fx_; }
+  const std::vector<real>& fy() const { return fy_; }
+  const std::vector<real>& fz() const { return fz_; }
+  const std::vector<real>& radius() const { return radius_; }
+  const std::vector<real>& inv_mass() const { return inv_mass_; }
+  const std::vector<real>& inv_inertia() const { return inv_inertia_; }
+  const std::vector<std::int32_t>& id() const { return id_; }
+  const std::vector<double>& work_contact() const { return work_contact_; }
+  const std::vector<double>& work_wall() const { return work_wall_; }
+
+  // Number of grain-grain contacts with positive overlap (each pair counted once), on the host copy.
+  std::int64_t count_contacts();
+  // Neighbor rows on the host copy, for tests: partner ids of grain i.
+  std::vector<std::int32_t> neighbor_ids(index_t i);
+  // Every buffer and counter that determines the future of the run, for exact checkpoints.
+  struct Snapshot {
+    std::map<std::string, std::vector<double>> reals;
+    std::map<std::string, std::vector<std::int64_t>> ints;
+  };
+  Snapshot snapshot();
+  void restore(const Snapshot& s);
+
+  void force_rebuild() { rebuild(); }
+  void check_now();  // health checks, throwing RuntimeFailure
+
+ private:
+  void allocate();
+  void map_to_device();
+  void unmap_from_device();
+  void rebuild();
+  void reorder();
+  void compute_forces();
+  void update_container();
+  ParticleView pview();
+  NeighborView nview(int which);
+  WallHistoryView wview();
+  TallyView tview();
+  template <class F>
+  void for_each_grain_buffer(F&& f);
+  template <class F>
+  void for_each_named_real(F&& f);
+  template <class F>
+  void for_each_named_index(F&& f);
+
+  EngineConfig cfg_;
+  Features feat_;
+  ForceParams fprm_;
+  IntegrateParams iprm_;
+  TimeStep ts_;
+  double dt_ = 0, t0_ = 0;
+  std::int64_t step_in_epoch_ = 0;
+  index_t n_ = 0, stride_[2] = {0, 0};
+  real skin_ = 0, cutoff_ = 0, r_max_ = 0, r_min_ = 0;
+  index_t max_cells_ = 0;
+  bool on_device_ = false, mapped_ = false;
+  ContainerState box_;
+  ContainerMotion motion_;
+  EngineStats stats_;
+  CellGrid grid_;
+  int cur_ = 0;  // which neighbor buffer is current
+  int n_labels_ = 0;
+
+  std::vector<real> x_, y_, z_, vx_, vy_, vz_, wx_, wy_, wz_, fx_, fy_, fz_, tx_, ty_, tz_;
+  std::vector<real> radius_, inv_mass_, inv_inertia_, x0_, y0_, z0_;
+  std::vector<std::int32_t> id_, label_;
+  std::vector<real> wall_xi_x_, wall_xi_y_, wall_xi_z_, fwall_z_;
+  std::vector<double> work_contact_, work_wall_, power_contact_, power_wall_;
+  std::vector<index_t> nl_count_[2], nl_index_[2], nl_pid_[2];
+  std::vector<real> nl_xi_x_[2], nl_xi_y_[2], nl_xi_z_[2];
+  std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
+  std::vector<real> scratch_real_;
+  std::vector<index_t> scratch_index_;
+  std::vector<double> scratch_double_, reduce_partial_, label_partial_;
+};
+
+}  // namespace tapdem

@@ -1,0 +1,40 @@
+// Compile-time configuration shared by every kernel: the floating-point type and the one loop pragma
+// that becomes a target region under offload and a host-thread loop otherwise.
+#pragma once
+
+#include <cstdint>
+
+#ifndef TAPDEM_REAL_TYPE
+#define TAPDEM_REAL_TYPE double
+#endif
+#ifndef TAPDEM_OFFLOAD
+#define TAPDEM_OFFLOAD 0
+#endif
+
+namespace tapdem {
+
+using real = TAPDEM_REAL_TYPE;  // particle state; accumulations that must not drift use double
+using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots fits easily)
+
+}  // namespace tapdem
+
+#define TAPDEM_STR_(x) #x
+#define TAPDEM_PRAGMA_(x) _Pragma(TAPDEM_STR_(x))
+
+// One spelling of the data-parallel loop. Under offload it is a target region that runs on the GPU
+// when `on_device` is true and on host threads otherwise; pointers used inside must be locals that
+// refer to buffers mapped with `target enter data` (implicit zero-length array-section mapping).
+#if TAPDEM_OFFLOAD
+#define TAPDEM_PARALLEL_FOR(on_device) \
+  TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device))
+#define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
+  TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device) reduction(max: var) map(tofrom: var))
+#define TAPDEM_PARALLEL_FOR_OR(on_device, var) \
+  TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device) reduction(|: var) map(tofrom: var))
+#else
+#define TAPDEM_PARALLEL_FOR(on_device) TAPDEM_PRAGMA_(omp parallel for schedule(static))
+#define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
+  TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(max: var))
+#define TAPDEM_PARALLEL_FOR_OR(on_device, var) \
+  TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(|: var))
+#endif

@@ -1,0 +1,223 @@
+// The one contact-force loop, instantiated for each feature combination (see forces.hpp).
+#include "forces.hpp"
+
+#include <cmath>
+
+namespace tapdem {
+
+namespace {
+
+template <TangentialMode Mode, bool Poly, bool Moving, bool Tally>
+void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const WallHistoryView& wh,
+                         const ContainerState& box, const ForceParams& prm, real* fwall_z,
+                         bool on_device) {
+  (void)on_device;
+  constexpr bool kFriction = Mode != TangentialMode::none;
+  const index_t n = p.n, stride = nl.stride;
+  const real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
+  const real *wx = p.wx, *wy = p.wy, *wz = p.wz, *rad = p.radius, *inv_mass = p.inv_mass;
+  real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
+  const index_t *cnt = nl.count, *idx = nl.index;
+  real *hx = nl.xi_x, *hy = nl.xi_y, *hz = nl.xi_z;
+  real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
+  real* fwz = fwall_z;
+  const PairParams gg = prm.grain, gw = prm.wall;
+  const real dt = prm.dt;
+  const real mono_r = prm.mono_radius, mono_m = prm.mono_mass;
+  const real mono_rstar = mono_r * real(0.5), mono_mstar = mono_m * real(0.5);
+  const real R = box.radius, zf = box.z_floor, zl = box.z_lid;
+  const real vwall = Moving ? box.vz : real(0);
+  const bool side = box.has_side, lid = box.has_lid;
+
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t i = 0; i < n; ++i) {
+    const real xi = x[i], yi = y[i], zi = z[i];
+    const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
+    const real ri = Poly ? rad[i] : mono_r;
+    real wxi = 0, wyi = 0, wzi = 0;
+    if constexpr (kFriction) {
+      wxi = wx[i];
+      wyi = wy[i];
+      wzi = wz[i];
+    }
+    const real mi = Poly ? real(1) / inv_mass[i] : mono_m;
+    real sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
+    const index_t row = i * stride, m = cnt[i];
+    for (index_t s = 0; s < m; ++s) {
+      const index_t j = idx[row + s];
+      const real dx = xi - x[j], dy = yi - y[j], dz = zi - z[j];
+      const real rj = Poly ? rad[j] : mono_r;
+      const real rsum = ri + rj;
+      const real r2 = dx * dx + dy * dy + dz * dz;
+      if (r2 >= rsum * rsum) {
+        if constexpr (kFriction) {
+          // A broken contact forgets its tangential spring.
+          if (hx[row + s] != real(0) || hy[row + s] != real(0) || hz[row + s] != real(0))
+            hx[row + s] = hy[row + s] = hz[row + s] = real(0);
+        }
+        continue;
+      }
+      const real r = std::sqrt(r2);
+      const real inv_r = real(1) / r;
+      const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
+      const real delta = rsum - r;
+      real r_star, m_star;
+      if constexpr (Poly) {
+        r_star = ri * rj / rsum;
+        const real mj = real(1) / inv_mass[j];
+        m_star = mi * mj / (mi + mj);
+      } else {
+        r_star = mono_rstar;
+        m_star = mono_mstar;
+      }
+      real ux = vxi - vx[j], uy = vyi - vy[j], uz = vzi - vz[j];
+      real xix = 0, xiy = 0, xiz = 0;
+      if constexpr (kFriction) {
+        // Contact-point velocity: (r_i w_i + r_j w_j) x n, summed in an order-free way so the
+        // pair (i,j) and (j,i) see exactly opposite values.
+        const real ax = ri * wxi + rj * wx[j], ay = ri * wyi + rj * wy[j],
+                   az = ri * wzi + rj * wz[j];
+        ux -= ay * nz - az * ny;
+        uy -= az * nx - ax * nz;
+        uz -= ax * ny - ay * nx;
+        xix = hx[row + s];
+        xiy = hy[row + s];
+        xiz = hz[row + s];
+      }
+      const ContactResult c =
+          hertz_mindlin<Mode>(gg, delta, r_star, m_star, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
+      sfx += c.fn * nx + c.ftx;
+      sfy += c.fn * ny + c.fty;
+      sfz += c.fn * nz + c.ftz;
+      if constexpr (kFriction) {
+        hx[row + s] = xix;
+        hy[row + s] = xiy;
+        hz[row + s] = xiz;
+        // torque on i: (-r_i n) x F_t
+        stx -= ri * (ny * c.ftz - nz * c.fty);
+        sty -= ri * (nz * c.ftx - nx * c.ftz);
+        stz -= ri * (nx * c.fty - ny * c.ftx);
+      }
+    }
+
+    // Walls: a grain of infinite radius and mass, so R* = r_i and m* = m_i.
+    real fwall = 0;
+    for (int w = 0; w < kNumWalls; ++w) {
+      real delta, nx, ny, nz;
+      if (w == kWallFloor) {
+        delta = ri - (zi - zf);
+        nx = 0;
+        ny = 0;
+        nz = 1;
+      } else if (w == kWallSide) {
+        if (!side) continue;
+        const real rho2 = xi * xi + yi * yi;
+        const real lim = R - ri;
+        if (rho2 <= lim * lim) {
+          delta = -1;
+          nx = ny = nz = 0;
+        } else {
+          const real rho = std::sqrt(rho2);
+          delta = rho + ri - R;
+          nx = -xi / rho;
+          ny = -yi / rho;
+          nz = 0;
+        }
+      } else {
+        if (!lid) continue;
+        delta = ri - (zl - zi);
+        nx = 0;
+        ny = 0;
+        nz = -1;
+      }
+      const index_t h = w * n + i;
+      if (delta <= real(0)) {
+        if constexpr (kFriction) {
+          if (whx[h] != real(0) || why[h] != real(0) || whz[h] != real(0))
+            whx[h] = why[h] = whz[h] = real(0);
+        }
+        continue;
+      }
+      real ux = vxi, uy = vyi, uz = vzi - vwall;
+      real xix = 0, xiy = 0, xiz = 0;
+      if constexpr (kFriction) {
+        ux -= ri * (wyi * nz - wzi * ny);
+        uy -= ri * (wzi * nx - wxi * nz);
+        uz -= ri * (wxi * ny - wyi * nx);
+        xix = whx[h];
+        xiy = why[h];
+        xiz = whz[h];
+      }
+      const ContactResult c =
+          hertz_mindlin<Mode>(gw, delta, ri, mi, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
+      sfx += c.fn * nx + c.ftx;
+      sfy += c.fn * ny + c.fty;
+      sfz += c.fn * nz + c.ftz;
+      if constexpr (Tally) fwall += c.fn * nz + c.ftz;
+      if constexpr (kFriction) {
+        whx[h] = xix;
+        why[h] = xiy;
+        whz[h] = xiz;
+        stx -= ri * (ny * c.ftz - nz * c.fty);
+        sty -= ri * (nz * c.ftx - nx * c.ftz);
+        stz -= ri * (nx * c.fty - ny * c.ftx);
+      }
+    }
+    fx[i] = sfx;
+    fy[i] = sfy;
+    fz[i] = sfz;
+    if constexpr (kFriction) {
+      tx[i] = stx;
+      ty[i] = sty;
+      tz[i] = stz;
+    }
+    if constexpr (Tally) fwz[i] = fwall;
+  }
+}
+
+template <TangentialMode Mode, bool Poly, bool Moving>
+void pick_tally(const Features& f, const ParticleView& p, const NeighborView& nl,
+                const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                real* fwall_z, bool dev) {
+  if (f.tally)
+    contact_forces_impl<Mode, Poly, Moving, true>(p, nl, wh, box, prm, fwall_z, dev);
+  else
+    contact_forces_impl<Mode, Poly, Moving, false>(p, nl, wh, box, prm, fwall_z, dev);
+}
+
+template <TangentialMode Mode, bool Poly>
+void pick_moving(const Features& f, const ParticleView& p, const NeighborView& nl,
+                 const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                 real* fwall_z, bool dev) {
+  if (f.moving_walls)
+    pick_tally<Mode, Poly, true>(f, p, nl, wh, box, prm, fwall_z, dev);
+  else
+    pick_tally<Mode, Poly, false>(f, p, nl, wh, box, prm, fwall_z, dev);
+}
+
+template <TangentialMode Mode>
+void pick_poly(const Features& f, const ParticleView& p, const NeighborView& nl,
+               const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+               real* fwall_z, bool dev) {
+  if (f.polydisperse)
+    pick_moving<Mode, true>(f, p, nl, wh, box, prm, fwall_z, dev);
+  else
+    pick_moving<Mode, false>(f, p, nl, wh, box, prm, fwall_z, dev);
+}
+
+}  // namespace
+
+void contact_forces(const Features& f, const ParticleView& p, const NeighborView& nl,
+                    const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                    real* fwall_z, bool on_device) {
+  switch (f.tangential) {
+    case TangentialMode::none:
+      return pick_poly<TangentialMode::none>(f, p, nl, wh, box, prm, fwall_z, on_device);
+    case TangentialMode::capped:
+      return pick_poly<TangentialMode::capped>(f, p, nl, wh, box, prm, fwall_z, on_device);
+    case TangentialMode::liggghts:
+      return pick_poly<TangentialMode::liggghts>(f, p, nl, wh, box, prm, fwall_z, on_device);
+  }
+}
+
+}  // namespace tapdem

@@ -1,0 +1,115 @@
+// Stateless Hertz-Mindlin contact with tangential history (LIGGGHTS `hertz tangential history`),
+// shared by grain-grain and grain-wall contacts, on host and device alike.
+//
+//   S_n = 2 E* sqrt(R* d), k_n = 4/3 E* sqrt(R* d), gamma_n = -2 sqrt(5/6) beta sqrt(S_n m*)
+//   S_t = 8 G* sqrt(R* d), k_t = S_t,              gamma_t = -2 sqrt(5/6) beta sqrt(S_t m*)
+//   F_n = k_n d - gamma_n v_n ;  F_t = -k_t xi - gamma_t v_t, Coulomb-limited (see TangentialMode)
+// with beta = ln e / sqrt(ln^2 e + pi^2) (Tsuji et al. 1992; LIGGGHTS pair gran documentation).
+#pragma once
+
+#include <cmath>
+
+#include "config.hpp"
+
+namespace tapdem {
+
+// How the Coulomb limit meets the tangential damping.
+enum class TangentialMode : int {
+  none = 0,     // mu = 0: no tangential force, no rotation, no history
+  capped = 1,   // |spring + damping| <= mu |F_n| (default; LAMMPS gran/hertz/history)
+  liggghts = 2  // spring limited to mu |F_n|, damping added afterwards (LIGGGHTS 3.8)
+};
+
+// Material constants of one contact pair, derived once on the host.
+struct PairParams {
+  real e_star = 0;   // effective Young's modulus, 1/E* = (1-nu_i^2)/Y_i + (1-nu_j^2)/Y_j
+  real g_star = 0;   // effective shear modulus, 1/G* = 2(2-nu_i)(1+nu_i)/Y_i + ...
+  real damp = 0;     // -2 sqrt(5/6) beta >= 0, so gamma = damp * sqrt(S m*)
+  real mu = 0;       // Coulomb friction coefficient
+};
+
+struct ContactResult {
+  real fn;              // normal force along n (positive: repulsive)
+  real ftx, fty, ftz;   // tangential force on grain i
+};
+
+// n: unit normal pointing from the partner to grain i; v*: velocity of i's contact point relative
+// to the partner's (already including the rotational part); xi: history, updated in place.
+template <TangentialMode Mode>
+inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star, real m_star,
+                                   real nx, real ny, real nz, real vx, real vy, real vz,
+                                   real& xix, real& xiy, real& xiz, real dt) {
+  const real sq = std::sqrt(r_star * delta);
+  const real s_n = real(2) * p.e_star * sq;
+  const real k_n = real(2.0 / 3.0) * s_n;
+  const real v_n = vx * nx + vy * ny + vz * nz;
+  const real gamma_n = p.damp * std::sqrt(s_n * m_star);
+  ContactResult r;
+  r.fn = k_n * delta - gamma_n * v_n;
+  r.ftx = r.fty = r.ftz = real(0);
+  if constexpr (Mode != TangentialMode::none) {
+    const real vtx = vx - v_n * nx, vty = vy - v_n * ny, vtz = vz - v_n * nz;
+    // Carry the stored displacement into the current tangent plane, keeping its length so that
+    // a rolling contact neither gains nor loses spring energy by the projection.
+    real sx = xix + vtx * dt, sy = xiy + vty * dt, sz = xiz + vtz * dt;
+    const real old2 = sx * sx + sy * sy + sz * sz;
+    const real sn = sx * nx + sy * ny + sz * nz;
+    sx -= sn * nx;
+    sy -= sn * ny;
+    sz -= sn * nz;
+    if constexpr (Mode == TangentialMode::capped) {
+      const real new2 = sx * sx + sy * sy + sz * sz;
+      if (new2 > real(0)) {
+        const real scale = std::sqrt(old2 / new2);
+        sx *= scale;
+        sy *= scale;
+        sz *= scale;
+      }
+    }
+    const real k_t = real(8) * p.g_star * sq;
+    const real gamma_t = p.damp * std::sqrt(k_t * m_star);
+    const real f_lim = p.mu * std::fabs(r.fn);
+    if constexpr (Mode == TangentialMode::capped) {
+      real ftx = -k_t * sx - gamma_t * vtx, fty = -k_t * sy - gamma_t * vty,
+           ftz = -k_t * sz - gamma_t * vtz;
+      const real f2 = ftx * ftx + fty * fty + ftz * ftz;
+      if (f2 > f_lim * f_lim) {
+        // Sliding: the whole tangential force sits on the Coulomb cone; the spring keeps what
+        // the damping does not take, so the contact resumes sticking without a jump.
+        const real ratio = f_lim / std::sqrt(f2);
+        ftx *= ratio;
+        fty *= ratio;
+        ftz *= ratio;
+        const real inv_kt = real(1) / k_t;
+        sx = -(ftx + gamma_t * vtx) * inv_kt;
+        sy = -(fty + gamma_t * vty) * inv_kt;
+        sz = -(ftz + gamma_t * vtz) * inv_kt;
+      }
+      r.ftx = ftx;
+      r.fty = fty;
+      r.ftz = ftz;
+    } else {
+      real fsx = -k_t * sx, fsy = -k_t * sy, fsz = -k_t * sz;
+      const real f2 = fsx * fsx + fsy * fsy + fsz * fsz;
+      if (f2 > f_lim * f_lim) {
+        const real ratio = f_lim / std::sqrt(f2);
+        fsx *= ratio;
+        fsy *= ratio;
+        fsz *= ratio;
+        const real inv_kt = real(1) / k_t;
+        sx = -fsx * inv_kt;
+        sy = -fsy * inv_kt;
+        sz = -fsz * inv_kt;
+      }
+      r.ftx = fsx - gamma_t * vtx;
+      r.fty = fsy - gamma_t * vty;
+      r.ftz = fsz - gamma_t * vtz;
+    }
+    xix = sx;
+    xiy = sy;
+    xiz = sz;
+  }
+  return r;
+}
+
+}  // namespace tapdem

@@ -1,0 +1,255 @@
+// Sorted-cell neighbor search kernels (see neighbor.hpp); every loop is the one offloadable spelling.
+#include "neighbor.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace tapdem {
+
+namespace {
+inline index_t clamp_cell(real u, index_t n) {
+  index_t c = static_cast<index_t>(std::floor(u));
+  return c < 0 ? 0 : (c >= n ? n - 1 : c);
+}
+}  // namespace
+
+void bounding_box(const ParticleView& p, real lo[3], real hi[3], bool on_device) {
+  (void)on_device;
+  const index_t n = p.n;
+  const real *x = p.x, *y = p.y, *z = p.z;
+  const real low = std::numeric_limits<real>::lowest();
+  real mx = low, my = low, mz = low, Mx = low, My = low, Mz = low;
+  // Minima as maxima of negated values so one reduction kind serves (exact either way).
+#if TAPDEM_OFFLOAD
+#pragma omp target teams distribute parallel for if(target: on_device) \
+    reduction(max: mx, my, mz, Mx, My, Mz) map(tofrom: mx, my, mz, Mx, My, Mz)
+#else
+#pragma omp parallel for schedule(static) reduction(max: mx, my, mz, Mx, My, Mz)
+#endif
+  for (index_t i = 0; i < n; ++i) {
+    mx = std::max(mx, -x[i]);
+    my = std::max(my, -y[i]);
+    mz = std::max(mz, -z[i]);
+    Mx = std::max(Mx, x[i]);
+    My = std::max(My, y[i]);
+    Mz = std::max(Mz, z[i]);
+  }
+  lo[0] = -mx;
+  lo[1] = -my;
+  lo[2] = -mz;
+  hi[0] = Mx;
+  hi[1] = My;
+  hi[2] = Mz;
+}
+
+CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_cells) {
+  CellGrid g;
+  real size = cutoff;
+  for (;;) {
+    const real ext[3] = {hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]};
+    g.nx = std::max<index_t>(1, static_cast<index_t>(ext[0] / size) + 1);
+    g.ny = std::max<index_t>(1, static_cast<index_t>(ext[1] / size) + 1);
+    g.nz = std::max<index_t>(1, static_cast<index_t>(ext[2] / size) + 1);
+    if (static_cast<double>(g.nx) * g.ny * g.nz <= max_cells) break;
+    size *= real(1.25);  // a flying grain stretched the box: coarser cells stay correct
+  }
+  g.ox = lo[0];
+  g.oy = lo[1];
+  g.oz = lo[2];
+  g.inv_size = real(1) / size;
+  return g;
+}
+
+void bin_particles(const ParticleView& p, const CellGrid& g, const CellView& c, bool on_device) {
+  (void)on_device;
+  const index_t n = p.n, ncell = g.ncell();
+  const real *x = p.x, *y = p.y, *z = p.z;
+  const index_t* id = p.id;
+  index_t *key = c.key, *count = c.count, *start = c.start, *sorted = c.sorted;
+  const real ox = g.ox, oy = g.oy, oz = g.oz, inv = g.inv_size;
+  const index_t nx = g.nx, ny = g.ny, nz = g.nz;
+
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < ncell; ++k) count[k] = 0;
+
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t i = 0; i < n; ++i) {
+    const index_t cx = clamp_cell((x[i] - ox) * inv, nx);
+    const index_t cy = clamp_cell((y[i] - oy) * inv, ny);
+    const index_t cz = clamp_cell((z[i] - oz) * inv, nz);
+    const index_t k = (cz * ny + cy) * nx + cx;
+    key[i] = k;
+#pragma omp atomic update
+    count[k] += 1;
+  }
+
+  // The scan is O(cells) and runs once per rebuild; a single thread keeps it simple and exact.
+#if TAPDEM_OFFLOAD
+#pragma omp target if(target: on_device)
+#endif
+  {
+    index_t s = 0;
+    for (index_t k = 0; k < ncell; ++k) {
+      start[k] = s;
+      s += count[k];
+      count[k] = 0;  // reused as the fill cursor
+    }
+    start[ncell] = s;
+  }
+
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t i = 0; i < n; ++i) {
+    const index_t k = key[i];
+    index_t slot;
+#pragma omp atomic capture
+    slot = count[k]++;
+    sorted[start[k] + slot] = i;
+  }
+
+  // Atomics fill a cell in arbitrary order; ordering each cell by id makes the result unique.
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < ncell; ++k) {
+    const index_t b = start[k], e = start[k + 1];
+    for (index_t a = b + 1; a < e; ++a) {
+      const index_t v = sorted[a];
+      const index_t vid = id[v];
+      index_t q = a - 1;
+      while (q >= b && id[sorted[q]] > vid) {
+        sorted[q + 1] = sorted[q];
+        --q;
+      }
+      sorted[q + 1] = v;
+    }
+  }
+}
+
+index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView& c, real skin,
+                        const NeighborView& old, const NeighborView& fresh, bool history,
+                        bool on_device) {
+  (void)on_device;
+  const index_t n = p.n, stride = fresh.stride, old_stride = old.stride;
+  const real *x = p.x, *y = p.y, *z = p.z, *rad = p.radius;
+  const index_t* id = p.id;
+  const index_t *key = c.key, *start = c.start, *sorted = c.sorted;
+  index_t *cnt = fresh.count, *idx = fresh.index, *pid = fresh.partner_id;
+  real *nxx = fresh.xi_x, *nxy = fresh.xi_y, *nxz = fresh.xi_z;
+  const index_t *ocnt = old.count, *opid = old.partner_id;
+  const real *oxx = old.xi_x, *oxy = old.xi_y, *oxz = old.xi_z;
+  const index_t nx = g.nx, ny = g.ny, nz = g.nz;
+  index_t most = 0;
+
+  TAPDEM_PARALLEL_FOR_MAX(on_device, most)
+  for (index_t i = 0; i < n; ++i) {
+    const real xi = x[i], yi = y[i], zi = z[i], ri = rad[i];
+    const index_t k = key[i];
+    const index_t cx = k % nx, cy = (k / nx) % ny, cz = k / (nx * ny);
+    index_t m = 0;
+    const index_t row = i * stride;
+    for (index_t dz = -1; dz <= 1; ++dz) {
+      const index_t zz = cz + dz;
+      if (zz < 0 || zz >= nz) continue;
+      for (index_t dy = -1; dy <= 1; ++dy) {
+        const index_t yy = cy + dy;
+        if (yy < 0 || yy >= ny) continue;
+        for (index_t dx = -1; dx <= 1; ++dx) {
+          const index_t xx = cx + dx;
+          if (xx < 0 || xx >= nx) continue;
+          const index_t cell = (zz * ny + yy) * nx + xx;
+          for (index_t a = start[cell]; a < start[cell + 1]; ++a) {
+            const index_t j = sorted[a];
+            if (j == i) continue;
+            const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
+            const real cut = ri + rad[j] + skin;
+            if (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) {
+              if (m < stride) {
+                // Insertion by partner id keeps the row sorted as it grows.
+                const index_t jid = id[j];
+                index_t q = m - 1;
+                while (q >= 0 && pid[row + q] > jid) {
+                  pid[row + q + 1] = pid[row + q];
+                  idx[row + q + 1] = idx[row + q];
+                  --q;
+                }
+                pid[row + q + 1] = jid;
+                idx[row + q + 1] = j;
+              }
+              ++m;
+            }
+          }
+        }
+      }
+    }
+    most = std::max(most, m);
+    const index_t mm = m < stride ? m : stride;
+    cnt[i] = mm;
+    if (history) {
+      // Both rows are sorted by partner id: one merge pass carries every surviving contact over.
+      const index_t orow = i * old_stride, on = ocnt[i];
+      index_t o = 0;
+      for (index_t s = 0; s < mm; ++s) {
+        const index_t want = pid[row + s];
+        while (o < on && opid[orow + o] < want) ++o;
+        if (o < on && opid[orow + o] == want) {
+          nxx[row + s] = oxx[orow + o];
+          nxy[row + s] = oxy[orow + o];
+          nxz[row + s] = oxz[orow + o];
+        } else {
+          nxx[row + s] = nxy[row + s] = nxz[row + s] = real(0);
+        }
+      }
+    }
+  }
+  return most;
+}
+
+void mark_reference_positions(const ParticleView& p, bool on_device) {
+  (void)on_device;
+  const index_t n = p.n;
+  const real *x = p.x, *y = p.y, *z = p.z;
+  real *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t i = 0; i < n; ++i) {
+    x0[i] = x[i];
+    y0[i] = y[i];
+    z0[i] = z[i];
+  }
+}
+
+real max_displacement2(const ParticleView& p, bool on_device) {
+  (void)on_device;
+  const index_t n = p.n;
+  const real *x = p.x, *y = p.y, *z = p.z, *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
+  real most = 0;
+  TAPDEM_PARALLEL_FOR_MAX(on_device, most)
+  for (index_t i = 0; i < n; ++i) {
+    const real dx = x[i] - x0[i], dy = y[i] - y0[i], dz = z[i] - z0[i];
+    most = std::max(most, dx * dx + dy * dy + dz * dz);
+  }
+  return most;
+}
+
+void gather_real(const real* src, real* dst, const index_t* perm, index_t n, index_t width,
+                 bool on_device) {
+  (void)on_device;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < n; ++k)
+    for (index_t w = 0; w < width; ++w) dst[k * width + w] = src[perm[k] * width + w];
+}
+
+void gather_index(const index_t* src, index_t* dst, const index_t* perm, index_t n,
+                  index_t width, bool on_device) {
+  (void)on_device;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < n; ++k)
+    for (index_t w = 0; w < width; ++w) dst[k * width + w] = src[perm[k] * width + w];
+}
+
+void gather_double(const double* src, double* dst, const index_t* perm, index_t n,
+                   bool on_device) {
+  (void)on_device;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < n; ++k) dst[k] = src[perm[k]];
+}
+
+}  // namespace tapdem

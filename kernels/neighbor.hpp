@@ -1,0 +1,57 @@
+// Sorted-cell neighbor search: bin grains into a uniform grid (count, scan, fill), build a full
+// Verlet list with a skin, carry contact history over by partner id, and reorder grains in cell order.
+#pragma once
+
+#include "views.hpp"
+
+namespace tapdem {
+
+// Uniform grid over the grains' bounding box; cells are at least the list cutoff wide, and grains
+// outside the box are clamped into edge cells (still correct: clamping never separates neighbors).
+struct CellGrid {
+  real ox = 0, oy = 0, oz = 0;  // origin
+  real inv_size = 0;            // 1 / cell edge
+  index_t nx = 1, ny = 1, nz = 1;
+  index_t ncell() const { return nx * ny * nz; }
+};
+
+// Scratch of the cell sort, allocated once by the host for at most `max_cells` cells.
+struct CellView {
+  index_t n = 0, max_cells = 0;
+  index_t *key = nullptr;     // [n] cell of each grain
+  index_t *count = nullptr;   // [max_cells]
+  index_t *start = nullptr;   // [max_cells + 1] exclusive scan of count
+  index_t *sorted = nullptr;  // [n] grain indices in cell order, by id within a cell
+};
+
+// Exact min/max of the positions (order-independent, so deterministic): lo[3], hi[3].
+void bounding_box(const ParticleView& p, real lo[3], real hi[3], bool on_device);
+
+// Grid with cells no smaller than `cutoff` covering [lo, hi], using at most max_cells cells.
+CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_cells);
+
+// Count -> exclusive scan -> fill -> order each cell by grain id.
+void bin_particles(const ParticleView& p, const CellGrid& g, const CellView& c, bool on_device);
+
+// Full list of partners within r_i + r_j + skin, slots ordered by partner id. History of pairs
+// already in `old` (rows indexed like `p`) is copied; new pairs start at zero. Returns the largest
+// neighbor count seen; a value above fresh.stride means the list overflowed and must be rebuilt.
+index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView& c, real skin,
+                        const NeighborView& old, const NeighborView& fresh, bool history,
+                        bool on_device);
+
+// Records the current positions as the reference for the skin test.
+void mark_reference_positions(const ParticleView& p, bool on_device);
+
+// Largest squared displacement since the last build (exact max: deterministic).
+real max_displacement2(const ParticleView& p, bool on_device);
+
+// dst[k] = src[perm[k]] for k < n * width (width consecutive entries per grain).
+void gather_real(const real* src, real* dst, const index_t* perm, index_t n, index_t width,
+                 bool on_device);
+void gather_index(const index_t* src, index_t* dst, const index_t* perm, index_t n,
+                  index_t width, bool on_device);
+void gather_double(const double* src, double* dst, const index_t* perm, index_t n,
+                   bool on_device);
+
+}  // namespace tapdem

@@ -1,0 +1,58 @@
+// Plain structure-of-arrays views the kernels read and write; the host owns the storage.
+#pragma once
+
+#include "config.hpp"
+
+namespace tapdem {
+
+// Everything per grain. Arrays have length n; all are device-resident under offload.
+struct ParticleView {
+  index_t n = 0;
+  real *x = nullptr, *y = nullptr, *z = nullptr;
+  real *vx = nullptr, *vy = nullptr, *vz = nullptr;
+  real *wx = nullptr, *wy = nullptr, *wz = nullptr;  // angular velocity
+  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // contact force (gravity is added by the integrator)
+  real *tx = nullptr, *ty = nullptr, *tz = nullptr;  // contact torque
+  real *radius = nullptr, *inv_mass = nullptr, *inv_inertia = nullptr;
+  index_t *id = nullptr;                            // stable id, survives reordering
+  real *x0 = nullptr, *y0 = nullptr, *z0 = nullptr;  // positions at the last neighbor build
+  real *max_overlap = nullptr;                      // largest overlap / radius this grain feels now
+};
+
+// Full Verlet list with contact history, `stride` slots per grain. The slot order is by partner id,
+// so force sums do not depend on memory order or thread count. History travels with the slot:
+// xi is the accumulated tangential displacement of the contact with partner `partner_id`.
+struct NeighborView {
+  index_t n = 0, stride = 0;
+  index_t *count = nullptr;       // [n]
+  index_t *index = nullptr;       // [n*stride] current array index of the partner
+  index_t *partner_id = nullptr;  // [n*stride] stable id of the partner
+  real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;  // [n*stride]
+};
+
+// Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.
+inline constexpr int kWallFloor = 0, kWallSide = 1, kWallLid = 2, kNumWalls = 3;
+struct WallHistoryView {
+  index_t n = 0;
+  real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;  // [kNumWalls*n], wall-major
+};
+
+// Per-grain energy ledger, filled only by kernels instantiated with energy tallies on.
+struct TallyView {
+  index_t n = 0;
+  double *work_contact = nullptr;  // integral of (F_contact.v + tau.omega) dt: drives KE+PE changes
+  double *work_wall = nullptr;     // integral of F_wall.v_wall dt: energy the container puts in
+  double *power_contact = nullptr, *power_wall = nullptr;  // last step's powers (trapezoid rule)
+};
+
+// Rigid container: flat floor and cylindrical side wall (axis x = y = 0) moving together in z.
+struct ContainerState {
+  real radius = 0;      // inner radius of the side wall
+  real z_floor = 0;     // current floor height
+  real vz = 0;          // current container velocity
+  real z_lid = 0;       // lid height (only when has_lid)
+  bool has_side = true;
+  bool has_lid = false;
+};
+
+}  // namespace tapdem

@@ -1,0 +1,52 @@
+// tapdem: the one executable; dispatches to the registered subcommands and maps errors to exit codes.
+#include <omp.h>
+
+#include <algorithm>
+#include <iostream>
+#include <memory>
+
+#include "host/errors.hpp"
+#include "tools/tapdem/commands.hpp"
+
+namespace tapdem::cli {
+std::vector<Command>& registry() {
+  static std::vector<Command> r;
+  return r;
+}
+}  // namespace tapdem::cli
+
+int main(int argc, char** argv) {
+  using namespace tapdem;
+  CLI::App app{"tapdem: DEM of tapped granular piles and the analysis of their settled frames"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", "tapdem 0.1.0");
+  auto& cmds = cli::registry();
+  std::sort(cmds.begin(), cmds.end(), [](auto& a, auto& b) { return a.order < b.order; });
+  std::function<int()> action;
+  for (auto& c : cmds) {
+    CLI::App* sub = app.add_subcommand(c.name, c.help);
+    auto act = std::make_shared<std::function<int()>>(c.setup(*sub));
+    sub->callback([act, &action] { action = *act; });
+  }
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int rc = app.exit(e);
+    return rc == 0 ? 0 : kExitBadInput;
+  }
+  try {
+    return action ? action() : kExitBadInput;
+  } catch (const InputError& e) {
+    std::cerr << "tapdem: error: " << e.what() << "\n";
+    return kExitBadInput;
+  } catch (const RuntimeFailure& e) {
+    std::cerr << "tapdem: simulation failure: " << e.what() << "\n";
+    return kExitRuntime;
+  } catch (const IoError& e) {
+    std::cerr << "tapdem: I/O error: " << e.what() << "\n";
+    return kExitIo;
+  } catch (const std::exception& e) {
+    std::cerr << "tapdem: internal error: " << e.what() << "\n";
+    return 1;
+  }
+}

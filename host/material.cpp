@@ -92,8 +92,12 @@ TimeStep derive_time_step(double r_min, double r_max, const Material& grain, con
   const double tc_gw = hertz_contact_time(m, r_min, effective_young(grain, wall), v_max);
   ts.contact_time = std::min(tc_gg, tc_gw);
   (void)r_max;
-  ts.dt = std::min(rule.rayleigh_fraction_default * ts.rayleigh,
-                   ts.contact_time / rule.steps_per_contact_default);
+  const double beta = damping_beta(std::min(grain.restitution, wall.restitution));
+  ts.damping_limit = beta == 0 ? INFINITY
+                               : rule.restitution_error * ts.contact_time /
+                                     (rule.damping_error_coefficient * beta * beta);
+  ts.dt = std::min({rule.rayleigh_fraction_default * ts.rayleigh,
+                    ts.contact_time / rule.steps_per_contact_default, ts.damping_limit});
   ts.bound = std::min(rule.rayleigh_fraction_bound * ts.rayleigh,
                       ts.contact_time / rule.steps_per_contact_bound);
   return ts;

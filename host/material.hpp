@@ -38,6 +38,10 @@ double hertz_peak_force(double m_star, double r_star, double e_star, double v);
 struct TimeStepRule {
   double rayleigh_fraction_default = 0.1, rayleigh_fraction_bound = 0.2;
   double steps_per_contact_default = 40, steps_per_contact_bound = 20;
+  // Velocity Verlet evaluates the damping force with the half-step velocity, so the restitution
+  // it produces is low by about k beta^2 dt/t_c (measured k = 8..11 for e = 0.1..0.9, see
+  // docs/physics.md); the default step keeps that error below `restitution_error`.
+  double restitution_error = 0.01, damping_error_coefficient = 12;
 };
 
 struct TimeStep {
@@ -45,6 +49,7 @@ struct TimeStep {
   double bound = 0;         // largest step accepted without an override
   double rayleigh = 0;      // Rayleigh time of the smallest grain
   double contact_time = 0;  // shortest Hertz contact (grain-grain or grain-wall) at v_max
+  double damping_limit = 0; // largest step meeting the restitution-error target (inf if e = 1)
   double v_max = 0;         // impact speed the bound is built for
 };
 

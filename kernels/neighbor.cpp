@@ -9,7 +9,9 @@ namespace tapdem {
 
 namespace {
 inline index_t clamp_cell(real u, index_t n) {
-  index_t c = static_cast<index_t>(std::floor(u));
+  if (!(u >= 0)) return 0;  // also catches NaN, which the guard reports afterwards
+  if (u >= real(n)) return n - 1;
+  index_t c = static_cast<index_t>(u);
   return c < 0 ? 0 : (c >= n ? n - 1 : c);
 }
 }  // namespace

@@ -14,6 +14,7 @@ struct Material {
   double restitution = 0.5;  // e, 0 < e <= 1
   double friction = 0.5;     // mu >= 0
   double density = 2500;     // rho (kg/m^3)
+  bool operator==(const Material&) const = default;
 };
 
 inline constexpr double kPi = 3.14159265358979323846;

@@ -145,6 +145,7 @@ System::System(const EngineConfig& cfg, const GrainSet& g) : cfg_(cfg) {
   on_device_ = cfg.use_device && omp_get_num_devices() > 0;
 #endif
   if (on_device_) map_to_device();
+  enter();
   update_container();
   rebuild();
   compute_forces();
@@ -295,6 +296,7 @@ TallyView System::tview() {
 
 // ---- neighbor list maintenance ----------------------------------------------------------------
 void System::rebuild() {
+  enter();
   ParticleView p = pview();
   real lo[3], hi[3];
   bounding_box(p, lo, hi, on_device_);
@@ -410,10 +412,12 @@ void System::start_tap(double amplitude, double omega) {
 }
 
 void System::compute_forces() {
+  enter();
   contact_forces(feat_, pview(), nview(cur_), wview(), box_, fprm_, fwall_z_.data(), on_device_);
 }
 
 void System::step() {
+  enter();
   ParticleView p = pview();
   integrate_first_half(p, iprm_, on_device_);
   ++step_in_epoch_;
@@ -432,6 +436,7 @@ void System::step() {
 }
 
 void System::check_now() {
+  enter();
   ParticleView p = pview();
   const Health h = check_health(p, on_device_);
   auto where = [&](index_t i, const std::string& what, double value, const std::string& limit) {
@@ -463,6 +468,7 @@ void System::check_now() {
 
 // ---- reductions and queries -------------------------------------------------------------------
 void System::kinetic_energy(double& trans, double& rot) {
+  enter();
   tapdem::kinetic_energy(pview(), reduce_partial_.data(), trans, rot, on_device_);
 }
 
@@ -483,6 +489,7 @@ void System::set_labels(const std::vector<std::int32_t>& label_by_id, int n_labe
 }
 
 std::vector<double> System::label_energies(double z_ref) {
+  enter();
   std::vector<double> out(static_cast<std::size_t>(n_labels_) * kNumEnergyFields, 0.0);
   if (n_labels_ == 0) return out;
   tapdem::label_energies(pview(), label_.data(), n_labels_, static_cast<real>(cfg_.gravity),

@@ -53,6 +53,7 @@ struct EngineConfig {
   bool tally = false;               // per-grain energy ledger
   bool use_device = true;           // run on the GPU when the build and the machine have one
   int initial_stride = 32;          // neighbor slots per grain (grows on overflow)
+  int parallel_min_grains = 2000;   // fewer grains: host loops run on one thread
 };
 
 struct EngineStats {
@@ -70,6 +71,8 @@ class System {
   void run(std::int64_t n) {
     for (std::int64_t k = 0; k < n; ++k) step();
   }
+  // Host-thread policy for this engine's loops (set at each public entry: engines may coexist).
+  void enter() const { g_host_parallel = n_ >= cfg_.parallel_min_grains; }
 
   // Container motion from the current time on (a tap), and its state.
   void start_tap(double amplitude, double omega);
@@ -129,6 +132,7 @@ class System {
   void restore(const Snapshot& s);
 
   void force_rebuild() { rebuild(); }
+  void compute_forces();  // contact forces for the current state (the step's middle part)
   void check_now();  // health checks, throwing RuntimeFailure
 
  private:
@@ -137,7 +141,6 @@ class System {
   void unmap_from_device();
   void rebuild();
   void reorder();
-  void compute_forces();
   void update_container();
   ParticleView pview();
   NeighborView nview(int which);

@@ -16,6 +16,10 @@ namespace tapdem {
 using real = TAPDEM_REAL_TYPE;  // particle state; accumulations that must not drift use double
 using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots fits easily)
 
+// Host threads pay a barrier per loop; below a few thousand grains one thread is faster, so the
+// engine switches host parallelism off for small systems (results do not depend on it).
+inline bool g_host_parallel = true;
+
 }  // namespace tapdem
 
 #define TAPDEM_STR_(x) #x
@@ -32,9 +36,10 @@ using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots 
 #define TAPDEM_PARALLEL_FOR_OR(on_device, var) \
   TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device) reduction(|: var) map(tofrom: var))
 #else
-#define TAPDEM_PARALLEL_FOR(on_device) TAPDEM_PRAGMA_(omp parallel for schedule(static))
+#define TAPDEM_PARALLEL_FOR(on_device) \
+  TAPDEM_PRAGMA_(omp parallel for schedule(static) if(::tapdem::g_host_parallel))
 #define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
-  TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(max: var))
+  TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(max: var) if(::tapdem::g_host_parallel))
 #define TAPDEM_PARALLEL_FOR_OR(on_device, var) \
-  TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(|: var))
+  TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(|: var) if(::tapdem::g_host_parallel))
 #endif

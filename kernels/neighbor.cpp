@@ -27,7 +27,7 @@ void bounding_box(const ParticleView& p, real lo[3], real hi[3], bool on_device)
 #pragma omp target teams distribute parallel for if(target: on_device) \
     reduction(max: mx, my, mz, Mx, My, Mz) map(tofrom: mx, my, mz, Mx, My, Mz)
 #else
-#pragma omp parallel for schedule(static) reduction(max: mx, my, mz, Mx, My, Mz)
+#pragma omp parallel for schedule(static) reduction(max: mx, my, mz, Mx, My, Mz) if(::tapdem::g_host_parallel)
 #endif
   for (index_t i = 0; i < n; ++i) {
     mx = std::max(mx, -x[i]);

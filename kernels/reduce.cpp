@@ -85,7 +85,7 @@ Health check_health(const ParticleView& p, bool on_device) {
 #if TAPDEM_OFFLOAD
 #pragma omp target teams distribute parallel for if(target: on_device) reduction(min: first_bad) map(tofrom: first_bad)
 #else
-#pragma omp parallel for schedule(static) reduction(min: first_bad)
+#pragma omp parallel for schedule(static) reduction(min: first_bad) if(::tapdem::g_host_parallel)
 #endif
   for (index_t i = 0; i < n; ++i) {
     const real s = x[i] + y[i] + z[i] + vx[i] + vy[i] + vz[i];
@@ -103,7 +103,7 @@ Health check_health(const ParticleView& p, bool on_device) {
 #if TAPDEM_OFFLOAD
 #pragma omp target teams distribute parallel for if(target: on_device) reduction(min: who) map(tofrom: who)
 #else
-#pragma omp parallel for schedule(static) reduction(min: who)
+#pragma omp parallel for schedule(static) reduction(min: who) if(::tapdem::g_host_parallel)
 #endif
     for (index_t i = 0; i < n; ++i) {
       const real s = vx[i] * vx[i] + vy[i] * vy[i] + vz[i] * vz[i];
@@ -157,7 +157,7 @@ real max_overlap_ratio(const ParticleView& p, const NeighborView& nl, const Cont
 #if TAPDEM_OFFLOAD
 #pragma omp target teams distribute parallel for if(target: on_device) reduction(min: who) map(tofrom: who)
 #else
-#pragma omp parallel for schedule(static) reduction(min: who)
+#pragma omp parallel for schedule(static) reduction(min: who) if(::tapdem::g_host_parallel)
 #endif
   for (index_t i = 0; i < n; ++i) {
     if (grain_overlap(i, x, y, z, rad, cnt, idx, stride, R, zf, zl, side, lid) == most && i < who)

@@ -1,0 +1,129 @@
+// The analyzers a scene can enable: Voronoi packing fraction per layer, and the per-layer energy
+// traces of a tap with E_eff (last kinetic-energy peak) and the first peak.
+#include <cmath>
+#include <limits>
+
+#include "analysis/energy_trace.hpp"
+#include "analysis/voronoi.hpp"
+#include "host/analyzer.hpp"
+
+namespace tapdem {
+
+analysis::Frame make_frame(System& sys) {
+  sys.sync_to_host();
+  analysis::Frame f;
+  const auto n = static_cast<std::size_t>(sys.size());
+  f.x.assign(sys.x().begin(), sys.x().end());
+  f.y.assign(sys.y().begin(), sys.y().end());
+  f.z.assign(sys.z().begin(), sys.z().end());
+  f.radius.assign(sys.radius().begin(), sys.radius().end());
+  f.vx.assign(sys.vx().begin(), sys.vx().end());
+  f.vy.assign(sys.vy().begin(), sys.vy().end());
+  f.vz.assign(sys.vz().begin(), sys.vz().end());
+  f.id.assign(sys.id().begin(), sys.id().begin() + static_cast<std::ptrdiff_t>(n));
+  f.container_radius = sys.config().container_radius;
+  f.floor_z = sys.container_z();
+  return f;
+}
+
+namespace {
+
+analysis::LayerSpec layer_spec(const Scene& s) {
+  analysis::LayerSpec l;
+  l.z_min = s.layer_z_min;
+  l.z_max = s.layer_z_max;
+  l.n = s.layers;
+  l.wall_band = s.wall_band;
+  return l;
+}
+
+class PackingAnalyzer final : public Analyzer {
+ public:
+  explicit PackingAnalyzer(const Scene& s) : spec_(layer_spec(s)), radius_(0.5 * s.container_diameter) {}
+  void after_tap(const TapContext&, const analysis::Frame& f, TapRecord& rec, ResultsFile&) override {
+    const analysis::LayerResult r = analysis::analyse_layers(f, spec_, radius_, f.floor_z);
+    rec.phi = r.phi;
+    rec.phi_pile = r.phi_region;
+    rec.grains_per_layer.assign(r.grains.begin(), r.grains.end());
+  }
+
+ private:
+  analysis::LayerSpec spec_;
+  double radius_;
+};
+
+// Labels grains by the layer they occupy before the tap, samples per-layer mean energies per grain
+// (m g d of the mean grain) during the tap, and finds the peaks once the pile has settled.
+class EnergyAnalyzer final : public Analyzer {
+ public:
+  explicit EnergyAnalyzer(const Scene& s)
+      : spec_(layer_spec(s)), radius_(0.5 * s.container_diameter), mgd_(mgd(s)),
+        interval_(s.trace_interval), every_(s.trace_every), list_(s.trace_taps) {}
+
+  void before_tap(const TapContext&, const analysis::Frame& f, System& sys) override {
+    const std::vector<int> lab = analysis::layer_labels(f, spec_, radius_);
+    std::vector<std::int32_t> by_id(f.size(), -1);
+    for (std::size_t i = 0; i < f.size(); ++i) by_id[static_cast<std::size_t>(f.id[i])] = lab[i];
+    sys.set_labels(by_id, spec_.n);
+    trace_ = analysis::EnergyTrace{};
+    trace_.n_layers = spec_.n;
+  }
+
+  double sample_interval() const override { return interval_; }
+
+  void sample(double t, System& sys) override {
+    const std::vector<double> e = sys.label_energies(0.0);
+    const int L = spec_.n;
+    if (trace_.grains.empty())
+      for (int l = 0; l < L; ++l) trace_.grains.push_back(static_cast<int>(e[l * kNumEnergyFields + kCount]));
+    trace_.t.push_back(t);
+    for (int l = 0; l < L; ++l) {
+      const double c = e[l * kNumEnergyFields + kCount];
+      const double norm = c > 0 ? 1.0 / (c * mgd_) : std::numeric_limits<double>::quiet_NaN();
+      trace_.ke_trans.push_back(e[l * kNumEnergyFields + kKeTrans] * norm);
+      trace_.ke_rot.push_back(e[l * kNumEnergyFields + kKeRot] * norm);
+      trace_.pe.push_back(e[l * kNumEnergyFields + kPotential] * norm);
+    }
+  }
+
+  void after_tap(const TapContext& ctx, const analysis::Frame&, TapRecord& rec,
+                 ResultsFile& out) override {
+    if (trace_.t.size() < 3) return;
+    const analysis::PeakOptions opts;
+    rec.e_eff_mgd = analysis::effective_energies(trace_, opts);
+    rec.first_peak_mgd = analysis::first_peaks(trace_, opts);
+    const std::int64_t k = ctx.index;
+    bool keep = every_ > 0 && k % every_ == 0;
+    for (std::int64_t t : list_) keep = keep || t == k;
+    if (!keep) return;
+    TraceData td;
+    td.t = trace_.t;
+    td.ke_trans_mgd = trace_.ke_trans;
+    td.ke_rot_mgd = trace_.ke_rot;
+    td.pe_mgd = trace_.pe;
+    td.grains.assign(trace_.grains.begin(), trace_.grains.end());
+    td.amplitude = ctx.spec.amplitude;
+    td.gamma = ctx.spec.gamma;
+    out.write_trace(ctx.tap, td);
+  }
+
+ private:
+  analysis::LayerSpec spec_;
+  double radius_, mgd_, interval_;
+  int every_;
+  std::vector<std::int64_t> list_;
+  analysis::EnergyTrace trace_;
+};
+
+}  // namespace
+
+std::vector<std::unique_ptr<Analyzer>> make_analyzers(const Scene& s) {
+  std::vector<std::unique_ptr<Analyzer>> a;
+  if (s.layers > 0) {
+    a.push_back(std::make_unique<PackingAnalyzer>(s));
+    if (s.trace_interval > 0) a.push_back(std::make_unique<EnergyAnalyzer>(s));
+  }
+  return a;
+}
+
+}  // namespace tapdem

@@ -1,0 +1,41 @@
+// The tap runner: pours each realization, runs the scene's protocol tap by tap until the pile is
+// static, hands settled frames to the analyzers, writes results and checkpoints, and resumes.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "host/scene.hpp"
+
+namespace tapdem {
+
+struct RunOptions {
+  std::string out_dir;
+  int threads = 0;        // 0: OpenMP default
+  int realization = -1;   // -1: all realizations
+  bool overwrite = false;
+  int progress = -1;      // -1: a live line on a terminal, log lines otherwise; 0: quiet
+};
+
+// Settling of a pile: translational kinetic energy (rotation about contact normals is undamped in
+// Hertz-Mindlin and can persist forever, see docs/physics.md) below the threshold for
+// `consecutive` checks in a row, after the container has come to rest.
+struct SettleResult {
+  bool settled = false;
+  double time = 0;          // s since the start (of the tap or pour)
+  double ke_trans = 0, ke_rot = 0;  // J at the end
+  std::int64_t steps = 0;
+};
+
+// Writes RUNDIR (refusing an existing one unless overwrite) and runs everything. Returns the exit code.
+int run_scene(const Scene& scene, const RunOptions& opt);
+// Continues RUNDIR from its newest valid checkpoint; the results equal an uninterrupted run's.
+int resume_run(const std::string& run_dir, const RunOptions& opt);
+// What a run directory holds and how far it got.
+std::string run_info(const std::string& run_dir);
+
+// Seeds derived from the scene's base seed: one per realization and re-pour.
+std::uint64_t derive_seed(std::uint64_t base, std::uint64_t a, std::uint64_t b = 0);
+
+}  // namespace tapdem

@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <functional>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -77,6 +78,60 @@ class Progress {
   bool live_, quiet_;
   Clock::time_point last_{};
 };
+
+}  // namespace
+
+std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, SettleResult* result) {
+  InsertionRegion reg;
+  reg.container_radius = pour_radius(scene) + 0.5 * max_diameter(scene);
+  reg.z_low = scene.pour_z_min;
+  reg.z_high = pour_z_top(scene);
+  const auto d = draw_diameters(scene, seed);
+  GrainSet g = random_insertion(d, reg, scene.container_height, seed ^ 0x5EEDull);
+  auto sys = std::make_unique<System>(engine_config(scene), g);
+  const SettleResult s = settle_pile(*sys, scene, scene.pour_settle, false, 0, {});
+  if (result) *result = s;
+  return sys;
+}
+
+SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool tap,
+                         double sample_interval, const std::function<void(double)>& sample) {
+  const double t_start = tap ? sys.motion().t_start : sys.time();
+  const double dt = sys.dt();
+  const double threshold = settle_threshold_total(scene, c);
+  const std::int64_t check_steps = std::max<std::int64_t>(1, std::llround(c.check_interval / dt));
+  const bool sampling = sample && sample_interval > 0;
+  const std::int64_t sample_steps =
+      sampling ? std::max<std::int64_t>(1, std::llround(sample_interval / dt)) : check_steps;
+  SettleResult r;
+  int below = 0;
+  std::int64_t n = 0;
+  const std::int64_t step0 = sys.stats().steps;
+  if (sampling) sample(sys.time() - t_start);
+  for (;;) {
+    const std::int64_t until_check = check_steps - n % check_steps;
+    const std::int64_t until_sample = sampling ? sample_steps - n % sample_steps : until_check;
+    const std::int64_t k = std::min(until_check, until_sample);
+    sys.run(k);
+    n += k;
+    if (sampling && n % sample_steps == 0) sample(sys.time() - t_start);
+    if (n % check_steps != 0) continue;
+    if (sys.tap_finished()) {
+      sys.kinetic_energy(r.ke_trans, r.ke_rot);
+      below = r.ke_trans <= threshold ? below + 1 : 0;
+      if (below >= c.consecutive) {
+        r.settled = true;
+        break;
+      }
+    }
+    if (sys.time() - t_start >= c.max_time) break;
+  }
+  r.time = sys.time() - t_start;
+  r.steps = sys.stats().steps - step0;
+  return r;
+}
+
+namespace {
 
 class Runner {
  public:
@@ -172,66 +227,28 @@ class Runner {
   void pour() {
     const std::uint64_t seed = derive_seed(scene_.seed, static_cast<std::uint64_t>(r_),
                                            static_cast<std::uint64_t>(pours_));
-    InsertionRegion reg;
-    reg.container_radius = pour_radius(scene_) + 0.5 * max_diameter(scene_);
-    reg.z_low = scene_.pour_z_min;
-    reg.z_high = pour_z_top(scene_);
-    const auto d = draw_diameters(scene_, seed);
-    GrainSet g = random_insertion(d, reg, scene_.lid ? scene_.container_height : scene_.container_height, seed ^ 0x5EEDull);
-    sys_ = std::make_unique<System>(engine_config(scene_), g);
-    const SettleResult s = settle(scene_.pour_settle, false);
+    SettleResult s;
+    sys_ = pour_pile(scene_, seed, &s);
+    particle_steps_ += s.steps * sys_->size();
     ++pours_;
     if (!s.settled)
       progress_.note("tapdem: warning: realization " + std::to_string(r_) + ": the pour did not settle within " +
                      format_value(scene_.pour_settle.max_time) + " s (translational KE " + format_value(s.ke_trans) + " J)");
   }
 
-  // Runs until static: KE (translational) below the threshold on `consecutive` checks in a row,
-  // checks only while the container is at rest; samples for the analyzers on the way.
   SettleResult settle(const Settle& c, bool tap) {
-    System& sys = *sys_;
-    const double t_start = tap ? sys.motion().t_start : sys.time();
-    const double dt = sys.dt();
-    const double threshold = settle_threshold_total(scene_, c);
-    const std::int64_t check_steps = std::max<std::int64_t>(1, std::llround(c.check_interval / dt));
-    std::int64_t sample_steps = check_steps;
+    std::function<void(double)> sampler;
     double interval = 0;
     if (tap && sampling_) {
       for (const auto& a : analyzers_)
         if (a->sample_interval() > 0) interval = interval > 0 ? std::min(interval, a->sample_interval()) : a->sample_interval();
-      sample_steps = std::max<std::int64_t>(1, std::llround(interval / dt));
+      sampler = [this](double t) {
+        for (const auto& a : analyzers_)
+          if (a->sample_interval() > 0) a->sample(t, *sys_);
+      };
     }
-    SettleResult r;
-    int below = 0;
-    std::int64_t n = 0;
-    const std::int64_t step0 = sys.stats().steps;
-    auto do_sample = [&]() {
-      for (const auto& a : analyzers_)
-        if (a->sample_interval() > 0) a->sample(sys.time() - t_start, sys);
-    };
-    if (tap && sampling_) do_sample();
-    for (;;) {
-      const std::int64_t until_check = check_steps - n % check_steps;
-      const std::int64_t until_sample = (tap && sampling_) ? sample_steps - n % sample_steps : until_check;
-      const std::int64_t k = std::min(until_check, until_sample);
-      sys.run(k);
-      n += k;
-      if (tap && sampling_ && n % sample_steps == 0) do_sample();
-      if (n % check_steps != 0) continue;
-      const double elapsed = sys.time() - t_start;
-      if (sys.tap_finished()) {
-        sys.kinetic_energy(r.ke_trans, r.ke_rot);
-        below = r.ke_trans <= threshold ? below + 1 : 0;
-        if (below >= c.consecutive) {
-          r.settled = true;
-          break;
-        }
-      }
-      if (elapsed >= c.max_time) break;
-    }
-    r.time = sys.time() - t_start;
-    r.steps = sys.stats().steps - step0;
-    particle_steps_ += r.steps * sys.size();
+    const SettleResult r = settle_pile(*sys_, scene_, c, tap, interval, sampler);
+    particle_steps_ += r.steps * sys_->size();
     return r;
   }
 

@@ -3,6 +3,8 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -27,6 +29,17 @@ struct SettleResult {
   double ke_trans = 0, ke_rot = 0;  // J at the end
   std::int64_t steps = 0;
 };
+
+class System;
+
+// A realization's initial pile: grains inserted at random (seeded) in the pour region, fallen and
+// settled by the scene's pour criterion.
+std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, SettleResult* result);
+
+// Runs until static (see SettleResult); during a tap, `sample(t)` is called every `sample_interval`
+// seconds of simulated time from the tap's start.
+SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool tap,
+                         double sample_interval, const std::function<void(double)>& sample);
 
 // Writes RUNDIR (refusing an existing one unless overwrite) and runs everything. Returns the exit code.
 int run_scene(const Scene& scene, const RunOptions& opt);

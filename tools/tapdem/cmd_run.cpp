@@ -3,6 +3,7 @@
 #include <memory>
 
 #include "host/runner.hpp"
+#include "demo_scene.hpp"
 #include "host/scene.hpp"
 #include "tools/tapdem/commands.hpp"
 
@@ -19,7 +20,7 @@ cli::Registration run_cmd(
         bool quiet = false;
       };
       auto a = std::make_shared<Args>();
-      sub.add_option("SCENE", a->scene, "scene file (TOML)")->required();
+      sub.add_option("SCENE", a->scene, "scene file (TOML); default: the embedded demo scene");
       sub.add_option("--out", a->out, "run directory (default: runs/<scene name>)");
       sub.add_option("--threads", a->o.threads, "OpenMP threads (0: all cores)");
       sub.add_option("--realization", a->o.realization, "run only realization K (0-based)");
@@ -27,7 +28,8 @@ cli::Registration run_cmd(
       sub.add_flag("--overwrite", a->o.overwrite, "replace an existing run directory");
       sub.add_flag("--quiet", a->quiet, "no progress output");
       return std::function<int()>([a] {
-        const Scene s = load_scene(a->scene, a->set);
+        const Scene s = a->scene.empty() ? parse_scene(kDemoSceneToml, "<embedded scenes/demo.toml>", a->set)
+                                         : load_scene(a->scene, a->set);
         a->o.out_dir = a->out.empty() ? "runs/" + (s.name.empty() ? std::string("run") : s.name) : a->out;
         if (a->quiet) a->o.progress = 0;
         const int rc = run_scene(s, a->o);

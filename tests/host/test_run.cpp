@@ -1,0 +1,180 @@
+// End-to-end runs of the CI scene through the tapdem binary: results, bad input that writes
+// nothing, and SIGKILL at random moments followed by resume, identical to an uninterrupted run.
+#include <gtest/gtest.h>
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <random>
+#include <string>
+#include <thread>
+
+#include "host/checkpoint.hpp"
+#include "host/results.hpp"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kBin = TAPDEM_BINARY;
+const std::string kScene = std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml";
+
+struct Out {
+  int rc;
+  std::string text;
+};
+
+Out sh(const std::string& cmd) {
+  const std::string full = cmd + " 2>&1";
+  FILE* p = popen(full.c_str(), "r");
+  std::string s;
+  char buf[4096];
+  while (std::size_t k = fread(buf, 1, sizeof buf, p)) s.append(buf, k);
+  const int st = pclose(p);
+  return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, s};
+}
+
+std::string tmpdir(const std::string& name) {
+  const fs::path d = fs::temp_directory_path() / ("tapdem-test-" + name + "-" + std::to_string(getpid()));
+  fs::remove_all(d);
+  return d.string();
+}
+
+// Starts `tapdem ARGS` and kills it with SIGKILL after `ms` milliseconds; true if it was killed.
+bool run_and_kill(const std::vector<std::string>& args, int ms) {
+  const pid_t pid = fork();
+  if (pid == 0) {
+    std::vector<char*> argv;
+    argv.push_back(const_cast<char*>(kBin.c_str()));
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    const int devnull = open("/dev/null", 1);
+    dup2(devnull, 1);
+    dup2(devnull, 2);
+    execv(kBin.c_str(), argv.data());
+    _exit(127);
+  }
+  for (int waited = 0; waited < ms; waited += 5) {
+    int st;
+    if (waitpid(pid, &st, WNOHANG) == pid) return false;  // finished before the kill
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  kill(pid, SIGKILL);
+  int st;
+  waitpid(pid, &st, 0);
+  return true;
+}
+
+void expect_same_taps(const std::string& a, const std::string& b) {
+  const auto ra = tapdem::ResultsFile::read_taps(a), rb = tapdem::ResultsFile::read_taps(b);
+  ASSERT_EQ(ra.size(), rb.size());
+  std::size_t differ = 0;
+  for (std::size_t k = 0; k < ra.size(); ++k) {
+    EXPECT_EQ(ra[k].tap, rb[k].tap);
+    differ += ra[k].steps != rb[k].steps || ra[k].ke_final != rb[k].ke_final ||
+              ra[k].phi != rb[k].phi || ra[k].phi_pile != rb[k].phi_pile;
+    for (std::size_t l = 0; l < ra[k].e_eff_mgd.size(); ++l)
+      differ += !(ra[k].e_eff_mgd[l] == rb[k].e_eff_mgd[l] ||
+                  (std::isnan(ra[k].e_eff_mgd[l]) && std::isnan(rb[k].e_eff_mgd[l])));
+  }
+  EXPECT_EQ(differ, 0u) << "rows differ between " << a << " and " << b;
+  for (auto t : tapdem::ResultsFile::frame_taps(a)) {
+    const auto fa = tapdem::ResultsFile::read_frame(a, t), fb = tapdem::ResultsFile::read_frame(b, t);
+    EXPECT_EQ(fa.x, fb.x) << "frame " << t;
+    EXPECT_EQ(fa.z, fb.z) << "frame " << t;
+  }
+}
+
+TEST(Run, CiSceneEndToEnd) {
+  const std::string dir = tmpdir("e2e");
+  const Out o = sh(kBin + " run " + kScene + " --out " + dir + " --quiet");
+  ASSERT_EQ(o.rc, 0) << o.text;
+  const std::string h5 = dir + "/results.h5";
+  const auto rows = tapdem::ResultsFile::read_taps(h5);
+  ASSERT_EQ(rows.size(), 4u);
+  for (const auto& r : rows) {
+    ASSERT_EQ(r.phi.size(), 2u);
+    std::cout << "[run] tap " << r.tap << " Gamma " << r.gamma << " phi_pile " << r.phi_pile
+              << " settle " << r.settle_time << " s, E_eff layer 0/1 " << r.e_eff_mgd[0] << "/"
+              << r.e_eff_mgd[1] << " m g d\n";
+    EXPECT_GT(r.phi_pile, 0.50);  // random packings of spheres lie between 0.55 and 0.64;
+    EXPECT_LT(r.phi_pile, 0.66);  // a 6 mm silo's wall layer loosens it (band 0.50..0.66)
+    EXPECT_GT(r.steps, 0);
+  }
+  EXPECT_FALSE(tapdem::ResultsFile::trace_taps(h5).empty());
+  EXPECT_TRUE(fs::exists(dir + "/results.xmf"));
+  const Out info = sh(kBin + " info " + dir);
+  EXPECT_EQ(info.rc, 0);
+  EXPECT_NE(info.text.find("completed taps: 4"), std::string::npos) << info.text;
+  fs::remove_all(dir);
+}
+
+TEST(Run, ExistingOrUnwritableDirectoryIsRefusedAndNothingIsWritten) {
+  const std::string dir = tmpdir("exists");
+  fs::create_directories(dir);
+  { std::ofstream(dir + "/precious.txt") << "keep me"; }
+  const Out o = sh(kBin + " run " + kScene + " --out " + dir);
+  EXPECT_EQ(o.rc, 2) << o.text;
+  EXPECT_NE(o.text.find("--out = " + dir + ": the run directory exists"), std::string::npos) << o.text;
+  EXPECT_EQ(std::distance(fs::directory_iterator(dir), fs::directory_iterator{}), 1);
+  const Out u = sh(kBin + " run " + kScene + " --out " + dir + "/precious.txt/sub");
+  EXPECT_EQ(u.rc, 4) << u.text;
+  EXPECT_NE(u.text.find("cannot create run directory"), std::string::npos) << u.text;
+  const Out bad = sh(kBin + " run " + kScene + " --out " + dir + "/new --set grains.restitution=1.5");
+  EXPECT_EQ(bad.rc, 2) << bad.text;
+  EXPECT_NE(bad.text.find("restitution"), std::string::npos) << bad.text;
+  EXPECT_FALSE(fs::exists(dir + "/new"));
+  const Out badk = sh(kBin + " run " + kScene + " --out " + dir + "/new2 --realization 5");
+  EXPECT_EQ(badk.rc, 2) << badk.text;
+  EXPECT_FALSE(fs::exists(dir + "/new2"));
+  fs::remove_all(dir);
+}
+
+TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
+  const std::string ref = tmpdir("ref"), cut = tmpdir("cut");
+  const std::vector<std::string> common = {"--set", "output.checkpoint_every=1", "--quiet", "--threads", "2"};
+  std::vector<std::string> args = {"run", kScene, "--out", ref};
+  args.insert(args.end(), common.begin(), common.end());
+  {
+    std::string cmd = kBin;
+    for (const auto& a : args) cmd += " " + a;
+    const Out o = sh(cmd);
+    ASSERT_EQ(o.rc, 0) << o.text;
+  }
+  std::mt19937 gen(2024);
+  std::uniform_int_distribution<int> delay(200, 2500);
+  args = {"run", kScene, "--out", cut};
+  args.insert(args.end(), common.begin(), common.end());
+  int kills = 0;
+  bool finished = !run_and_kill(args, delay(gen));
+  kills += !finished;
+  for (int round = 0; !finished && round < 40; ++round) {
+    // After every kill the results file must be readable and end at a completed tap.
+    if (fs::exists(cut + "/results.h5")) {
+      const auto n = tapdem::ResultsFile::completed_taps(cut + "/results.h5");
+      EXPECT_LE(n, 4);
+      EXPECT_EQ(tapdem::ResultsFile::read_taps(cut + "/results.h5").size(), static_cast<std::size_t>(n));
+    }
+    if (!fs::exists(cut + "/results.h5") || tapdem::list_checkpoints(cut).empty()) {
+      fs::remove_all(cut);  // killed before the first checkpoint: nothing to resume
+      finished = !run_and_kill(args, delay(gen));
+    } else {
+      finished = !run_and_kill({"resume", cut, "--quiet", "--threads", "2"}, kills < 10 ? delay(gen) : 600000);
+    }
+    kills += !finished;
+  }
+  std::cout << "[run] SIGKILLed " << kills << " times before the run completed\n";
+  EXPECT_GE(kills, 10);
+  ASSERT_TRUE(finished);
+  expect_same_taps(ref + "/results.h5", cut + "/results.h5");
+  fs::remove_all(ref);
+  fs::remove_all(cut);
+}
+
+}  // namespace

@@ -185,6 +185,7 @@ class Runner {
     index_ = get("next_index");
     pours_ = static_cast<int>(get("pours"));
     results_.emplace(ResultsFile::open_for_resume(dir_, c.completed_taps));
+    for (const auto& w : results_->warnings()) progress_.note("tapdem: warning: " + w);
     // An engine of the right shape (same grains, same kernel instance), then its exact state.
     sys_ = std::make_unique<System>(engine_config(scene_), placeholder_grains());
     sys_->restore(c.engine);

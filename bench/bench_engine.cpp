@@ -89,7 +89,7 @@ void BM_ForcesVariant(benchmark::State& st) {
     case 2: c = paper(true, true); break;
     case 3: c = paper(true, false, true); break;
     case 4: c = paper(true, false, false, false); break;
-    case 5: for (auto& r : g.radius) r = 0.5e-3; break;
+    case 5: for (auto& r : g.radius) r = 0.505e-3; break;  // same lattice overlap as the 1.00/1.02 pairs
     default: break;
   }
   static const char* names[] = {"friction_capped", "frictionless", "liggghts_tangential",

@@ -30,7 +30,7 @@ class Analyzer {
   // Seconds between samples during the tap; 0: this analyzer does not sample.
   virtual double sample_interval() const { return 0; }
   // One sample, `t` seconds after the tap started; reads reductions from the engine.
-  virtual void sample(double t, System&) {}
+  virtual void sample(double /*t*/, System&) {}
   // The settled frame after the tap: fill the results row, write extra output.
   virtual void after_tap(const TapContext&, const analysis::Frame&, TapRecord&, ResultsFile&) {}
 };

@@ -54,6 +54,7 @@ PairParams pair_params(const Material& a, const Material& b, double restitution,
   p.g_star = static_cast<real>(effective_shear(a, b));
   p.damp = static_cast<real>(-2.0 * std::sqrt(5.0 / 6.0) * damping_beta(restitution));
   p.mu = static_cast<real>(friction);
+  p.t_ratio = static_cast<real>(std::sqrt(4.0 * effective_shear(a, b) / effective_young(a, b)));
   return p;
 }
 

@@ -40,7 +40,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
       wyi = wy[i];
       wzi = wz[i];
     }
-    const real mi = Poly ? real(1) / inv_mass[i] : mono_m;
+    const real imi = Poly ? inv_mass[i] : real(0);
+    const real mi = Poly ? real(1) / imi : mono_m;
     real sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
     const index_t row = i * stride, m = cnt[i];
     for (index_t s = 0; s < m; ++s) {
@@ -58,18 +59,21 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
         continue;
       }
       const real r = std::sqrt(r2);
-      const real inv_r = real(1) / r;
-      const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
-      const real delta = rsum - r;
-      real r_star, m_star;
+      real inv_r, r_star, m_star;
       if constexpr (Poly) {
-        r_star = ri * rj / rsum;
-        const real mj = real(1) / inv_mass[j];
-        m_star = mi * mj / (mi + mj);
+        // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
+        const real b = imi + inv_mass[j];
+        const real inv = real(1) / (r * rsum * b);
+        inv_r = rsum * b * inv;
+        r_star = ri * rj * r * b * inv;
+        m_star = r * rsum * inv;
       } else {
+        inv_r = real(1) / r;
         r_star = mono_rstar;
         m_star = mono_mstar;
       }
+      const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
+      const real delta = rsum - r;
       real ux = vxi - vx[j], uy = vyi - vy[j], uz = vzi - vz[j];
       real xix = 0, xiy = 0, xiz = 0;
       if constexpr (kFriction) {

@@ -26,6 +26,7 @@ struct PairParams {
   real g_star = 0;   // effective shear modulus, 1/G* = 2(2-nu_i)(1+nu_i)/Y_i + ...
   real damp = 0;     // -2 sqrt(5/6) beta >= 0, so gamma = damp * sqrt(S m*)
   real mu = 0;       // Coulomb friction coefficient
+  real t_ratio = 0;  // sqrt(S_t / S_n) = sqrt(4 G* / E*): gamma_t from gamma_n without a sqrt
 };
 
 struct ContactResult {
@@ -43,7 +44,8 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
   const real s_n = real(2) * p.e_star * sq;
   const real k_n = real(2.0 / 3.0) * s_n;
   const real v_n = vx * nx + vy * ny + vz * nz;
-  const real gamma_n = p.damp * std::sqrt(s_n * m_star);
+  const real root = std::sqrt(s_n * m_star);  // gamma_t = t_ratio * gamma_n, so one sqrt serves both
+  const real gamma_n = p.damp * root;
   ContactResult r;
   r.fn = k_n * delta - gamma_n * v_n;
   r.ftx = r.fty = r.ftz = real(0);
@@ -67,7 +69,7 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
       }
     }
     const real k_t = real(8) * p.g_star * sq;
-    const real gamma_t = p.damp * std::sqrt(k_t * m_star);
+    const real gamma_t = gamma_n * p.t_ratio;
     const real f_lim = p.mu * std::fabs(r.fn);
     if constexpr (Mode == TangentialMode::capped) {
       real ftx = -k_t * sx - gamma_t * vtx, fty = -k_t * sy - gamma_t * vty,

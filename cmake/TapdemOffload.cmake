@@ -4,7 +4,8 @@
 if(TAPDEM_OFFLOAD)
   set(TAPDEM_KERNEL_FLAGS -foffload=nvptx-none "-foffload-options=nvptx-none=-march=sm_80"
       -fcf-protection=none -fno-stack-protector)
-  set(TAPDEM_KERNEL_LINK -fopenmp ${TAPDEM_KERNEL_FLAGS} -no-pie)
+  # The device image needs the nvptx libm (sqrt keeps errno semantics otherwise).
+  set(TAPDEM_KERNEL_LINK -fopenmp ${TAPDEM_KERNEL_FLAGS} "-foffload-options=nvptx-none=-lm" -no-pie)
   set(TAPDEM_OFFLOAD_DEFINE TAPDEM_OFFLOAD=1)
 else()
   set(TAPDEM_KERNEL_FLAGS -foffload=disable)

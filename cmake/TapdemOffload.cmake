@@ -4,8 +4,9 @@
 if(TAPDEM_OFFLOAD)
   set(TAPDEM_KERNEL_FLAGS -foffload=nvptx-none "-foffload-options=nvptx-none=-march=sm_80"
       -fcf-protection=none -fno-stack-protector)
-  # The device image needs the nvptx libm (sqrt keeps errno semantics otherwise).
-  set(TAPDEM_KERNEL_LINK -fopenmp ${TAPDEM_KERNEL_FLAGS} "-foffload-options=nvptx-none=-lm" -no-pie)
+  # The device image needs the nvptx libm (sqrt keeps errno semantics otherwise) and libatomic
+  # (GCC combines some reductions with 16-byte compare-and-swap).
+  set(TAPDEM_KERNEL_LINK -fopenmp ${TAPDEM_KERNEL_FLAGS} "-foffload-options=nvptx-none=-lm -latomic" -no-pie)
   set(TAPDEM_OFFLOAD_DEFINE TAPDEM_OFFLOAD=1)
 else()
   set(TAPDEM_KERNEL_FLAGS -foffload=disable)

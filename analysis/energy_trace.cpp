@@ -190,7 +190,11 @@ EffectiveEnergy effective_energy(const std::vector<double>& t, const std::vector
   for (const Peak& p : peaks) {
     if (p.index >= settle_index) break;
     ++out.n_peaks;
+    // crash: after the first peak keep the largest; last_peak: keep the latest.
+    const bool take = !out.found || opts.rule == EffectiveRule::last_peak || out.n_peaks == 2 ||
+                      p.value > out.value_mgd;
     out.found = true;
+    if (!take) continue;
     out.value_mgd = p.value;
     out.time = p.time;
     out.index = static_cast<std::ptrdiff_t>(p.index);

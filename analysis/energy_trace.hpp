@@ -44,7 +44,13 @@ std::vector<double> power(const EnergyTrace& trace, int layer);
 // What makes a local maximum of a KE trace a "significant" peak, and when the trace has settled.
 // Defaults are for layer-mean KE in m g d; the smallest physical peak in the paper's range is the
 // single solid-body hump at Gamma = 0.37, (A w)^2 / (2 g d) = 0.037 m g d.
+// Which peak is E_eff. `last_peak` is the paper's literal wording; `crash` is the largest peak
+// after the first one (the layer's landing after free flight), which post-crash rebounds, always
+// smaller than the landing itself, cannot displace. With a single peak both give that peak.
+enum class EffectiveRule { last_peak, crash };
+
 struct PeakOptions {
+  EffectiveRule rule = EffectiveRule::last_peak;
   // Amplitude of KE fluctuations that are not signal (settled jitter, sampling noise): peaks
   // must reach it, and a trace that stays below it has settled.
   double noise_floor_mgd = 1e-3;
@@ -58,6 +64,13 @@ struct PeakOptions {
   // max(noise_floor, settle_fraction * max(trace)); peaks after that are tail ripples.
   double settle_fraction = 0.01;
 };
+
+// The options tapdem's runs and `tapdem analyze` use for E_eff: the crash rule, defaults otherwise.
+inline PeakOptions tap_peak_options() {
+  PeakOptions o;
+  o.rule = EffectiveRule::crash;
+  return o;
+}
 
 struct Peak {
   std::size_t index = 0;   // sample index (middle of a plateau, left-middle for an even run)

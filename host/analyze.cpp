@@ -379,11 +379,12 @@ TraceSummary summarize_trace(const Source& src, int source, const TapRecord& rec
     }
     if (!finite || n < 3) continue;  // an empty layer: nothing to find
     try {
-      const analysis::EffectiveEnergy ee = analysis::effective_energy(td.t, ke);
+      const analysis::EffectiveEnergy ee =
+          analysis::effective_energy(td.t, ke, analysis::tap_peak_options());
       s.e_eff_mgd[l] = ee.value_mgd;
       s.e_eff_time[l] = ee.time;
       s.n_peaks[l] = ee.n_peaks;
-      const auto peaks = analysis::find_peaks(td.t, ke);
+      const auto peaks = analysis::find_peaks(td.t, ke, analysis::tap_peak_options());
       if (!peaks.empty()) {
         s.first_peak_mgd[l] = peaks.front().value;
         s.first_peak_time[l] = peaks.front().time;

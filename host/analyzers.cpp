@@ -89,11 +89,9 @@ class EnergyAnalyzer final : public Analyzer {
   void after_tap(const TapContext& ctx, const analysis::Frame&, TapRecord& rec,
                  ResultsFile& out) override {
     if (trace_.t.size() < 3) return;
-    // After the main crash a layer rebounds a few times with a few per cent of the energy scale;
-    // those bounces are not the crash the paper's E_eff means, so the trace counts as settled
-    // once it stays below 5 % of its maximum (see docs/analysis.md).
-    analysis::PeakOptions opts;
-    opts.settle_fraction = 0.05;
+    // After its landing a layer rebounds several times with a few per cent of the energy scale;
+    // those bounces are not the crash the paper's E_eff means (docs/analysis.md).
+    const analysis::PeakOptions opts = analysis::tap_peak_options();
     rec.e_eff_mgd = analysis::effective_energies(trace_, opts);
     rec.first_peak_mgd = analysis::first_peaks(trace_, opts);
     const std::int64_t k = ctx.index;

@@ -284,3 +284,27 @@ TEST(EnergyTrace, RejectsInconsistentInput) {
   EXPECT_THROW(tr.validate(), std::invalid_argument);
   EXPECT_THROW(ta::derivative({0.0}, {1.0}), std::invalid_argument);
 }
+
+// A landing followed by two rebounds of 5 % and 3 % of the trace maximum (as measured in the
+// demo scene's traces): the literal last-peak rule takes the last rebound, the crash rule the landing.
+double rebounding_tap(double t) {
+  return gauss(t, 0.005, kKick, 0.002) + gauss(t, kCrashTime, kCrash, 0.001) +
+         gauss(t, 0.046, 0.05 * kKick, 0.0008) + gauss(t, 0.051, 0.03 * kKick, 0.0008);
+}
+
+TEST(EffectiveEnergy, CrashRuleIgnoresReboundsAfterTheLanding) {
+  const auto t = uniform_grid(0.1, 1e-4);
+  const auto ke = sample(t, rebounding_tap);
+  ta::PeakOptions last, crash;
+  crash.rule = ta::EffectiveRule::crash;
+  const auto a = ta::effective_energy(t, ke, last), b = ta::effective_energy(t, ke, crash);
+  std::printf("  last-peak rule: %.4f at %.4f s (%d peaks); crash rule: %.4f at %.4f s\n", a.value_mgd,
+              a.time, a.n_peaks, b.value_mgd, b.time);
+  EXPECT_EQ(a.n_peaks, 4);
+  EXPECT_LT(a.value_mgd, 0.2);  // a rebound
+  expect_close("crash rule E_eff (m g d)", b.value_mgd, kCrash, 1e-3);
+  expect_close("crash rule time (s)", b.time, kCrashTime, 0.5e-4);
+  // With a single hump (a layer that never leaves the container) both rules agree.
+  const auto hump = sample(t, [](double x) { return gauss(x, 0.01, 0.3, 0.003); });
+  EXPECT_EQ(ta::effective_energy(t, hump, crash).value_mgd, ta::effective_energy(t, hump, last).value_mgd);
+}

@@ -100,9 +100,7 @@ TEST(TapEnergy, EffectiveEnergyGrowsWithHeightWhenLayersSeparate) {
         tr.pe.push_back(e[l * kNumEnergyFields + kPotential] / (c * m_g_d));
       }
     });
-    analysis::PeakOptions opts;
-    opts.settle_fraction = 0.05;
-    const auto ee = analysis::effective_energies(tr, opts);
+    const auto ee = analysis::effective_energies(tr, analysis::tap_peak_options());
     for (int l = 0; l < s.layers; ++l) mean[l] += ee[l] / taps;
   }
   std::cout << "[tap-energy] E_eff per layer (bottom to top, m g d, mean of " << taps << " taps at Gamma 3.64):";

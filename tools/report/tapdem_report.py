@@ -486,7 +486,7 @@ def fig_energy(a, out, made, notes):
             ax2.plot(t, pw[:, k - 1], **kw)
         ax1.plot([], [], color=GREY, lw=0.7, label="other layers")
         m = np.isfinite(tr["e_eff_mgd"])
-        ax1.plot(tr["e_eff_time"][m], tr["e_eff_mgd"][m], "k*", ms=9, zorder=4, label=r"$E_{\rm eff}$ (last peak)")
+        ax1.plot(tr["e_eff_time"][m], tr["e_eff_mgd"][m], "k*", ms=9, zorder=4, label=r"$E_{\rm eff}$ (landing peak)")
         w, grav, d = (float(a["attrs"][x]) for x in ("omega", "gravity", "mean_diameter"))
         solid = (float(tr["amplitude"]) * w) ** 2 / (2 * grav * d)
         ax1.axhline(solid, color="k", ls="--", lw=0.9, label=r"$(A\omega)^2/(2gd)$ = " + f"{solid:.3g}")

@@ -802,19 +802,6 @@ std::string join(const std::vector<std::string>& v, const char* sep) {
   return out;
 }
 
-void write_text_atomically(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw IoError(tmp + ": cannot create (" + std::strerror(errno) + ")");
-    out << text;
-    out.flush();
-    if (!out) throw IoError(tmp + ": write failed (disk full?)");
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw IoError(path + ": cannot replace with " + tmp + " (" + ec.message() + ")");
-}
 
 // Where a branch lives in analysis.h5 (appended piecewise: GCC 12 warns falsely on "lit" + string&&).
 std::string group_path(const StepBranch& b) {

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "analysis/frame.hpp"
+#include "analysis/voronoi.hpp"
 #include "host/protocol.hpp"
 #include "host/results.hpp"
 #include "host/scene.hpp"
@@ -37,6 +38,9 @@ class Analyzer {
 
 // The analyzers the scene enables (Voronoi packing per layer and tap energies when it has layers).
 std::vector<std::unique_ptr<Analyzer>> make_analyzers(const Scene& s);
+
+// The scene's analysis layers as the analysis library takes them.
+analysis::LayerSpec layer_spec(const Scene& s);
 
 // The engine's state as an analysis frame (syncs the device copy first).
 analysis::Frame make_frame(System& sys);

@@ -26,8 +26,6 @@ analysis::Frame make_frame(System& sys) {
   return f;
 }
 
-namespace {
-
 analysis::LayerSpec layer_spec(const Scene& s) {
   analysis::LayerSpec l;
   l.z_min = s.layer_z_min;
@@ -36,6 +34,8 @@ analysis::LayerSpec layer_spec(const Scene& s) {
   l.wall_band = s.wall_band;
   return l;
 }
+
+namespace {
 
 class PackingAnalyzer final : public Analyzer {
  public:

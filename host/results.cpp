@@ -144,20 +144,6 @@ std::vector<T> layer_row(const std::vector<T>& v, int n_layers, T not_computed, 
   return v;
 }
 
-// Writes the text through a temporary and renames it, so a reader never sees half a file.
-void write_text_atomically(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw IoError(tmp + ": cannot create (" + std::strerror(errno) + ")");
-    out << text;
-    out.flush();
-    if (!out) throw IoError(tmp + ": write failed (disk full?)");
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw IoError(path + ": cannot replace with " + tmp + " (" + ec.message() + ")");
-}
 
 std::string fmt(double v) {  // round-trips a double exactly
   char buf[40];
@@ -190,6 +176,20 @@ h5::Group new_anon_group(hid_t file, const std::string& what) {
 }
 
 }  // namespace
+
+void write_text_atomically(const std::string& path, const std::string& text) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) throw IoError(tmp + ": cannot create (" + std::strerror(errno) + ")");
+    out << text;
+    out.flush();
+    if (!out) throw IoError(tmp + ": write failed (disk full?)");
+  }
+  std::error_code ec;
+  fs::rename(tmp, path, ec);
+  if (ec) throw IoError(path + ": cannot replace with " + tmp + " (" + ec.message() + ")");
+}
 
 std::string ResultsFile::file_path(const std::string& run_dir) {
   return (fs::path(run_dir) / "results.h5").string();

@@ -115,6 +115,9 @@ class ResultsFile {
   std::vector<std::string> warnings_;
 };
 
+// Writes the text through a temporary and renames it, so a reader never sees half a file.
+void write_text_atomically(const std::string& path, const std::string& text);
+
 // A short summary of RUNDIR/results.h5 for `tapdem info`.
 std::string describe(const std::string& run_dir);
 

@@ -301,12 +301,7 @@ class Runner {
     d.floor_z = f.floor_z;
     d.time = sys_->time();
     if (scene_.layers > 0) {
-      analysis::LayerSpec l;
-      l.z_min = scene_.layer_z_min;
-      l.z_max = scene_.layer_z_max;
-      l.n = scene_.layers;
-      l.wall_band = scene_.wall_band;
-      const auto lab = analysis::layer_labels(f, l, f.container_radius);
+      const auto lab = analysis::layer_labels(f, layer_spec(scene_), f.container_radius);
       d.layer.assign(lab.begin(), lab.end());
     } else {
       d.layer.assign(f.size(), -1);
@@ -377,11 +372,7 @@ int run_scene(const Scene& scene, const RunOptions& opt) {
   apply_threads(opt.threads);
   Runner runner(scene, opt, opt.out_dir);  // validates options before anything is written
   prepare_run_dir(opt.out_dir, opt.overwrite);
-  {
-    std::ofstream f(opt.out_dir + "/scene.toml");
-    f << effective_scene_toml(scene);
-    if (!f) throw IoError("cannot write " + opt.out_dir + "/scene.toml");
-  }
+  write_text_atomically(opt.out_dir + "/scene.toml", effective_scene_toml(scene));
   runner.create_results();
   return runner.run();
 }

@@ -26,12 +26,7 @@ Scene small_pile(bool ledger = false) {
 
 std::vector<int> labels_by_id(System& sys, const Scene& s) {
   const analysis::Frame f = make_frame(sys);
-  analysis::LayerSpec l;
-  l.z_min = s.layer_z_min;
-  l.z_max = s.layer_z_max;
-  l.n = s.layers;
-  l.wall_band = s.wall_band;
-  const auto lab = analysis::layer_labels(f, l, f.container_radius);
+  const auto lab = analysis::layer_labels(f, layer_spec(s), f.container_radius);
   std::vector<int> by_id(f.size(), -1);
   for (std::size_t i = 0; i < f.size(); ++i) by_id[f.id[i]] = lab[i];
   return by_id;

@@ -20,11 +20,7 @@ int study_settle(const Scene& scene, int taps, double amplitude) {
   auto sys = pour_pile(scene, derive_seed(scene.seed, 0), &pr);
   const std::vector<double> thresholds = {1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7};
   const std::size_t nt = thresholds.size();
-  analysis::LayerSpec spec;
-  spec.z_min = scene.layer_z_min;
-  spec.z_max = scene.layer_z_max;
-  spec.n = scene.layers;
-  spec.wall_band = scene.wall_band;
+  const analysis::LayerSpec spec = layer_spec(scene);
   std::vector<std::vector<double>> phi(nt), when(nt);
   const double m_g_d = mgd(scene), n = static_cast<double>(scene.count);
   const std::int64_t check = std::max<std::int64_t>(1, std::llround(1e-4 / sys->dt()));

@@ -798,7 +798,7 @@ Scene read_scene(const toml::table& root, const std::string& source_name) {
       s.trace_taps.push_back(v->get());
     }
   s.trace_interval = out.number("trace_interval", 1e-4, positive, "> 0 (s)");
-  s.checkpoint_every = static_cast<int>(out.integer("checkpoint_every", 0, 0, big));
+  s.checkpoint_every = static_cast<int>(out.integer("checkpoint_every", 1, 0, big));
 
   const Sec an = top.sub("analysis");
   an.only(keys_of("analysis"));

@@ -90,7 +90,7 @@ struct Scene {
   int trace_every = 0;  // energy traces for every N-th tap (0: none) ...
   std::vector<std::int64_t> trace_taps;  // ... and for these schedule indices
   double trace_interval = 1e-4;          // s between trace samples
-  int checkpoint_every = 0;              // taps (0: none)
+  int checkpoint_every = 1;              // taps (0: none)
   // [analysis]
   int layers = 0;  // 0: no layer analysis
   double layer_z_min = 0, layer_z_max = 0, wall_band = 0;

@@ -138,40 +138,60 @@ TEST(Run, ExistingOrUnwritableDirectoryIsRefusedAndNothingIsWritten) {
 
 TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
   const std::string ref = tmpdir("ref"), cut = tmpdir("cut");
-  const std::vector<std::string> common = {"--set", "output.checkpoint_every=1", "--quiet", "--threads", "2"};
+  // Ten taps, a checkpoint after the pour and after every tap.
+  const std::vector<std::string> common = {"--set", "output.checkpoint_every=1", "--set",
+                                           "protocol.leg.0.taps_per_step=5", "--quiet",
+                                           "--threads", "2"};
   std::vector<std::string> args = {"run", kScene, "--out", ref};
   args.insert(args.end(), common.begin(), common.end());
+  const auto t0 = std::chrono::steady_clock::now();
   {
     std::string cmd = kBin;
     for (const auto& a : args) cmd += " " + a;
     const Out o = sh(cmd);
     ASSERT_EQ(o.rc, 0) << o.text;
   }
+  const auto n_taps = tapdem::ResultsFile::completed_taps(ref + "/results.h5");
+  ASSERT_EQ(n_taps, 10);
+  // Kill moments are drawn relative to one segment (pour or tap) of the uninterrupted run, so
+  // kills land before, inside and after checkpoints however loaded the machine is.
+  const double full_ms =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  const double segment = full_ms / static_cast<double>(n_taps + 1);
   std::mt19937 gen(2024);
-  std::uniform_int_distribution<int> delay(200, 2500);
+  std::uniform_int_distribution<int> delay(std::max(30, int(0.25 * segment)), std::max(60, int(1.2 * segment)));
   args = {"run", kScene, "--out", cut};
   args.insert(args.end(), common.begin(), common.end());
-  int kills = 0;
-  bool finished = !run_and_kill(args, delay(gen));
-  kills += !finished;
-  for (int round = 0; !finished && round < 40; ++round) {
-    // After every kill the results file must be readable and end at a completed tap.
-    if (fs::exists(cut + "/results.h5")) {
-      const auto n = tapdem::ResultsFile::completed_taps(cut + "/results.h5");
-      EXPECT_LE(n, 4);
-      EXPECT_EQ(tapdem::ResultsFile::read_taps(cut + "/results.h5").size(), static_cast<std::size_t>(n));
-    }
-    if (!fs::exists(cut + "/results.h5") || tapdem::list_checkpoints(cut).empty()) {
-      fs::remove_all(cut);  // killed before the first checkpoint: nothing to resume
-      finished = !run_and_kill(args, delay(gen));
+  const int kMinKills = 10;
+  int kills = 0, completions = 0;
+  auto resumable = [&]() {
+    return fs::exists(cut + "/results.h5") && !tapdem::list_checkpoints(cut).empty();
+  };
+  auto step = [&](int ms) {  // one start (fresh or resume); true if it was killed
+    if (!resumable()) fs::remove_all(cut);  // killed before the first checkpoint: start over
+    return resumable() ? run_and_kill({"resume", cut, "--quiet", "--threads", "2"}, ms)
+                       : run_and_kill(args, ms);
+  };
+  for (int round = 0; kills < kMinKills && round < 200; ++round) {
+    if (step(delay(gen))) {
+      ++kills;
+      // After every kill the results file is readable and ends at a completed tap.
+      if (fs::exists(cut + "/results.h5")) {
+        const auto n = tapdem::ResultsFile::completed_taps(cut + "/results.h5");
+        EXPECT_LE(n, n_taps);
+        EXPECT_EQ(tapdem::ResultsFile::read_taps(cut + "/results.h5").size(), static_cast<std::size_t>(n));
+      }
     } else {
-      finished = !run_and_kill({"resume", cut, "--quiet", "--threads", "2"}, kills < 10 ? delay(gen) : 600000);
+      // A start outran its kill: the run is complete; check it, then begin a new one.
+      expect_same_taps(ref + "/results.h5", cut + "/results.h5");
+      ++completions;
+      fs::remove_all(cut);
     }
-    kills += !finished;
   }
-  std::cout << "[run] SIGKILLed " << kills << " times before the run completed\n";
-  EXPECT_GE(kills, 10);
-  ASSERT_TRUE(finished);
+  ASSERT_FALSE(step(3600000));  // the last start runs to the end
+  std::cout << "[run] SIGKILLed " << kills << " times; " << completions + 1
+            << " interrupted runs completed by resume, each identical to the uninterrupted one\n";
+  EXPECT_GE(kills, kMinKills);
   expect_same_taps(ref + "/results.h5", cut + "/results.h5");
   fs::remove_all(ref);
   fs::remove_all(cut);

@@ -1,6 +1,8 @@
 // `tapdem analyze` and `tapdem report`: exact per-step means, Δφ and SEMs from synthetic results files,
 // the collapse and kink on a synthetic study with known E_c, and both commands end to end on a real run.
 #include <gtest/gtest.h>
+
+#include "test_support.hpp"
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -28,43 +30,14 @@ namespace {
 
 namespace fs = std::filesystem;
 
-struct Result {
-  int rc;
-  std::string out;
-};
-
-Result tapdem_cli(const std::string& args) {
-  const std::string cmd = "'" + std::string(TAPDEM_BINARY) + "' " + args + " 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
-  Result r{-1, ""};
-  if (!p) return r;
-  std::array<char, 4096> buf;
-  std::size_t n;
-  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int status = pclose(p);
-  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
+using Result = testing::CommandResult;
+inline Result tapdem_cli(const std::string& args) { return testing::run_tapdem(args); }
 
 // A scratch directory, kept when TAPDEM_KEEP_TEST_OUTPUT is set (to look at the figures).
-class Scratch {
+class Scratch : public testing::TempDir {
  public:
-  explicit Scratch(const std::string& tag) {
-    std::string tmpl = (fs::temp_directory_path() / ("tapdem_analyze_" + tag + "_XXXXXX")).string();
-    path_ = mkdtemp(tmpl.data());
-  }
-  ~Scratch() {
-    if (std::getenv("TAPDEM_KEEP_TEST_OUTPUT")) {
-      std::printf("kept %s\n", path_.c_str());
-      return;
-    }
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const fs::path& path() const { return path_; }
-
- private:
-  fs::path path_;
+  explicit Scratch(const std::string& tag) : TempDir("tapdem_analyze_" + tag) {}
+  const fs::path& path() const { return TempDir::path; }
 };
 
 std::string scene_text(const std::string& legs, int realizations, int layers, double z_min, double z_max) {

@@ -1,6 +1,8 @@
 // Checkpoints: bit-exact round trips, keeping the newest two, falling back past a truncated or
 // corrupted file, and failing writes (unwritable directory, full disk) that lose nothing.
 #include <gtest/gtest.h>
+
+#include "test_support.hpp"
 #include <hdf5.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
@@ -21,19 +23,8 @@ using namespace tapdem;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "tapdem-ckpt-XXXXXX").string();
-    if (!mkdtemp(tmpl.data())) throw std::runtime_error("mkdtemp failed");
-    path = tmpl;
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::permissions(path, fs::perms::owner_all, fs::perm_options::add, ec);
-    fs::remove_all(path, ec);
-  }
-  std::string str() const { return path.string(); }
+struct TempDir : tapdem::testing::TempDir {
+  TempDir() : tapdem::testing::TempDir("tapdem-ckpt") {}
 };
 
 double bits_to_double(std::uint64_t b) {

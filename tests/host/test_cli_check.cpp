@@ -1,6 +1,8 @@
 // `tapdem check` end to end: the paper scene validates and prints its schedule and cost, a bad
 // scene exits 2 naming the key, and check writes nothing anywhere.
 #include <gtest/gtest.h>
+
+#include "test_support.hpp"
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -18,23 +20,9 @@ namespace {
 
 namespace fs = std::filesystem;
 
-struct Result {
-  int rc;
-  std::string out;
-};
-
-// Runs a shell command in `cwd`, capturing stdout and stderr together.
-Result run(const std::string& args, const fs::path& cwd = fs::temp_directory_path()) {
-  const std::string cmd = "cd '" + cwd.string() + "' && '" + std::string(TAPDEM_BINARY) + "' " + args + " 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
-  Result r{-1, ""};
-  if (!p) return r;
-  std::array<char, 4096> buf;
-  std::size_t n;
-  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int status = pclose(p);
-  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
+using Result = tapdem::testing::CommandResult;
+inline Result run(const std::string& args, const fs::path& cwd = fs::temp_directory_path()) {
+  return tapdem::testing::run_tapdem(args, cwd);
 }
 
 std::set<std::string> listing(const fs::path& dir) {
@@ -44,17 +32,9 @@ std::set<std::string> listing(const fs::path& dir) {
   return out;
 }
 
-class TempDir {
- public:
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "tapdem_check_XXXXXX").string();
-    path_ = mkdtemp(tmpl.data());
-  }
-  ~TempDir() { fs::remove_all(path_); }
-  const fs::path& path() const { return path_; }
-
- private:
-  fs::path path_;
+struct TempDir : tapdem::testing::TempDir {
+  TempDir() : tapdem::testing::TempDir("tapdem_check") {}
+  const fs::path& path() const { return tapdem::testing::TempDir::path; }
 };
 
 const std::string kPaper = std::string(TAPDEM_SOURCE_DIR) + "/scenes/paper.toml";

@@ -1,6 +1,8 @@
 // results.h5 and results.xmf: round trips of rows, frames and traces, truncation on resume, damaged
 // files, the XDMF index, and a writer killed with SIGKILL mid-append leaving a readable file.
 #include <gtest/gtest.h>
+
+#include "test_support.hpp"
 #include <hdf5.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -21,19 +23,8 @@ using namespace tapdem;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "tapdem-results-XXXXXX").string();
-    if (!mkdtemp(tmpl.data())) throw std::runtime_error("mkdtemp failed");
-    path = tmpl;
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string str() const { return path.string(); }
-  std::string h5() const { return (path / "results.h5").string(); }
+struct TempDir : tapdem::testing::TempDir {
+  TempDir() : tapdem::testing::TempDir("tapdem-results") {}
 };
 
 const std::vector<double> kLow = {0.00, 0.01, 0.02}, kHigh = {0.01, 0.02, 0.03};

@@ -16,6 +16,7 @@
 #include <thread>
 
 #include "host/checkpoint.hpp"
+#include "test_support.hpp"
 #include "host/results.hpp"
 
 namespace fs = std::filesystem;
@@ -25,20 +26,8 @@ namespace {
 const std::string kBin = TAPDEM_BINARY;
 const std::string kScene = std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml";
 
-struct Out {
-  int rc;
-  std::string text;
-};
-
-Out sh(const std::string& cmd) {
-  const std::string full = cmd + " 2>&1";
-  FILE* p = popen(full.c_str(), "r");
-  std::string s;
-  char buf[4096];
-  while (std::size_t k = fread(buf, 1, sizeof buf, p)) s.append(buf, k);
-  const int st = pclose(p);
-  return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, s};
-}
+using Out = tapdem::testing::CommandResult;
+inline Out sh(const std::string& cmd) { return tapdem::testing::run_shell(cmd); }
 
 std::string tmpdir(const std::string& name) {
   const fs::path d = fs::temp_directory_path() / ("tapdem-test-" + name + "-" + std::to_string(getpid()));
@@ -94,7 +83,7 @@ void expect_same_taps(const std::string& a, const std::string& b) {
 TEST(Run, CiSceneEndToEnd) {
   const std::string dir = tmpdir("e2e");
   const Out o = sh(kBin + " run " + kScene + " --out " + dir + " --quiet");
-  ASSERT_EQ(o.rc, 0) << o.text;
+  ASSERT_EQ(o.rc, 0) << o.out;
   const std::string h5 = dir + "/results.h5";
   const auto rows = tapdem::ResultsFile::read_taps(h5);
   ASSERT_EQ(rows.size(), 4u);
@@ -111,7 +100,7 @@ TEST(Run, CiSceneEndToEnd) {
   EXPECT_TRUE(fs::exists(dir + "/results.xmf"));
   const Out info = sh(kBin + " info " + dir);
   EXPECT_EQ(info.rc, 0);
-  EXPECT_NE(info.text.find("completed taps: 4"), std::string::npos) << info.text;
+  EXPECT_NE(info.out.find("completed taps: 4"), std::string::npos) << info.out;
   fs::remove_all(dir);
 }
 
@@ -120,18 +109,18 @@ TEST(Run, ExistingOrUnwritableDirectoryIsRefusedAndNothingIsWritten) {
   fs::create_directories(dir);
   { std::ofstream(dir + "/precious.txt") << "keep me"; }
   const Out o = sh(kBin + " run " + kScene + " --out " + dir);
-  EXPECT_EQ(o.rc, 2) << o.text;
-  EXPECT_NE(o.text.find("--out = " + dir + ": the run directory exists"), std::string::npos) << o.text;
+  EXPECT_EQ(o.rc, 2) << o.out;
+  EXPECT_NE(o.out.find("--out = " + dir + ": the run directory exists"), std::string::npos) << o.out;
   EXPECT_EQ(std::distance(fs::directory_iterator(dir), fs::directory_iterator{}), 1);
   const Out u = sh(kBin + " run " + kScene + " --out " + dir + "/precious.txt/sub");
-  EXPECT_EQ(u.rc, 4) << u.text;
-  EXPECT_NE(u.text.find("cannot create run directory"), std::string::npos) << u.text;
+  EXPECT_EQ(u.rc, 4) << u.out;
+  EXPECT_NE(u.out.find("cannot create run directory"), std::string::npos) << u.out;
   const Out bad = sh(kBin + " run " + kScene + " --out " + dir + "/new --set grains.restitution=1.5");
-  EXPECT_EQ(bad.rc, 2) << bad.text;
-  EXPECT_NE(bad.text.find("restitution"), std::string::npos) << bad.text;
+  EXPECT_EQ(bad.rc, 2) << bad.out;
+  EXPECT_NE(bad.out.find("restitution"), std::string::npos) << bad.out;
   EXPECT_FALSE(fs::exists(dir + "/new"));
   const Out badk = sh(kBin + " run " + kScene + " --out " + dir + "/new2 --realization 5");
-  EXPECT_EQ(badk.rc, 2) << badk.text;
+  EXPECT_EQ(badk.rc, 2) << badk.out;
   EXPECT_FALSE(fs::exists(dir + "/new2"));
   fs::remove_all(dir);
 }
@@ -149,7 +138,7 @@ TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
     std::string cmd = kBin;
     for (const auto& a : args) cmd += " " + a;
     const Out o = sh(cmd);
-    ASSERT_EQ(o.rc, 0) << o.text;
+    ASSERT_EQ(o.rc, 0) << o.out;
   }
   const auto n_taps = tapdem::ResultsFile::completed_taps(ref + "/results.h5");
   ASSERT_EQ(n_taps, 10);

@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iomanip>
 #include <iostream>
 #include <memory>
 #include <optional>
@@ -400,6 +401,27 @@ int resume_run(const std::string& dir, const RunOptions& opt) {
 std::string run_info(const std::string& dir) {
   std::ostringstream o;
   o << describe(dir);
+  // How far it got: completed rows against the taps the scene schedules for this run.
+  const std::string path = ResultsFile::file_path(dir);
+  try {
+    std::string text, realization;
+    {
+      h5::File f = h5::open_file(path, false);
+      text = h5::read_attr_string(f.get(), "scene");
+      if (h5::has_attr(f.get(), "realization_option"))
+        realization = h5::read_attr_string(f.get(), "realization_option");
+    }
+    const Scene scene = parse_scene(text, path + ":/scene", {});
+    const bool one = !realization.empty() && std::stoi(realization) >= 0;
+    const auto total = static_cast<std::int64_t>(build_schedule(scene).size()) * (one ? 1 : scene.realizations);
+    const std::int64_t done = ResultsFile::completed_taps(path);
+    o << "progress: " << done << " of " << total << " taps (" << std::fixed << std::setprecision(1)
+      << 100.0 * static_cast<double>(done) / static_cast<double>(std::max<std::int64_t>(total, 1))
+      << " %)" << (done >= total ? ", finished" : ", continue with `tapdem resume " + dir + "`") << "\n";
+    o.unsetf(std::ios::fixed);
+  } catch (const std::exception& e) {
+    o << "progress: unknown (" << e.what() << ")\n";
+  }
   const auto cps = list_checkpoints(dir);
   o << "checkpoints: " << cps.size();
   for (const auto& c : cps) o << "\n  " << c;

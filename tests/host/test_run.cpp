@@ -101,6 +101,7 @@ TEST(Run, CiSceneEndToEnd) {
   const Out info = sh(kBin + " info " + dir);
   EXPECT_EQ(info.rc, 0);
   EXPECT_NE(info.out.find("completed taps: 4"), std::string::npos) << info.out;
+  EXPECT_NE(info.out.find("progress: 4 of 4 taps (100.0 %), finished"), std::string::npos) << info.out;
   fs::remove_all(dir);
 }
 

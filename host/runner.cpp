@@ -92,6 +92,13 @@ std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, Settle
   auto sys = std::make_unique<System>(engine_config(scene), g);
   const SettleResult s = settle_pile(*sys, scene, scene.pour_settle, false, 0, {});
   if (result) *result = s;
+  // Grains fall faster in the pour than anything a tap produces; with an automatic step the taps
+  // get the larger step their own speeds allow.
+  if (scene.dt == 0) {
+    const TimeStep ts = derive_time_step(min_diameter(scene) / 2, max_diameter(scene) / 2, scene.grain,
+                                         scene.wall, tap_speed_bound(scene));
+    if (ts.dt > sys->dt()) sys->set_time_step(ts.dt);
+  }
   return sys;
 }
 

@@ -1121,6 +1121,10 @@ double impact_speed_bound(const Scene& s) {
   return std::max({std::sqrt(2 * s.gravity * pour_z_top(s)), 2 * max_amplitude(s) * s.omega, 0.1});
 }
 
+double tap_speed_bound(const Scene& s) {
+  return std::max(2 * max_amplitude(s) * s.omega, 0.1);
+}
+
 double settle_threshold_total(const Scene& s, const Settle& c) {
   const double joules = c.unit == EnergyUnit::mgd ? c.threshold * mgd(s) : c.threshold;
   return c.kind == SettleKind::per_grain ? joules * static_cast<double>(s.count) : joules;

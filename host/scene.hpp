@@ -135,6 +135,7 @@ double pour_z_top(const Scene& s);    // top of the insertion region (m above th
 double pour_radius(const Scene& s);   // grain centres are inserted within this radius (m)
 double max_amplitude(const Scene& s);  // largest tap amplitude of the protocol (m), 0 if none
 double impact_speed_bound(const Scene& s);  // v_max of the time step (m/s)
+double tap_speed_bound(const Scene& s);     // v_max once the pour has settled: 2 A_max omega (m/s)
 // The settle threshold on the pile's total kinetic energy (J), whatever the criterion's form.
 double settle_threshold_total(const Scene& s, const Settle& c);
 // Advisories that are not errors (e.g. layers reaching above the expected pile).

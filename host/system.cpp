@@ -402,6 +402,16 @@ void System::update_container() {
   }
 }
 
+void System::set_time_step(double dt) {
+  if (!(std::isfinite(dt) && dt > 0))
+    throw InputError("engine.dt = " + format_value(dt) + ": must be > 0 (s)");
+  t0_ = time();
+  step_in_epoch_ = 0;
+  dt_ = dt;
+  fprm_.dt = static_cast<real>(dt);
+  iprm_.dt = static_cast<real>(dt);
+}
+
 void System::start_tap(double amplitude, double omega) {
   if (!feat_.moving_walls)
     throw InputError("tap requested but the engine was built without moving walls");
@@ -579,9 +589,8 @@ void System::restore(const Snapshot& s) {
     throw IoError("checkpoint: it holds " + std::to_string(ctr[7]) + " grains, the scene " +
                   std::to_string(n_));
   const auto& clock = need("clock", 6);
-  if (clock[1] != dt_)
-    throw IoError("checkpoint: time step " + format_value(clock[1]) + " differs from the scene's " +
-                  format_value(dt_));
+  if (!(std::isfinite(clock[1]) && clock[1] > 0))
+    throw IoError("checkpoint: time step " + format_value(clock[1]) + " is not a positive number");
   if (mapped_) unmap_from_device();
   stride_[0] = stride_[1] = static_cast<index_t>(ctr[5]);
   allocate();
@@ -595,6 +604,9 @@ void System::restore(const Snapshot& s) {
   power_contact_ = need("power_contact", power_contact_.size());
   power_wall_ = need("power_wall", power_wall_.size());
   t0_ = clock[0];
+  dt_ = clock[1];  // the run may have switched steps after its pour
+  fprm_.dt = static_cast<real>(dt_);
+  iprm_.dt = static_cast<real>(dt_);
   motion_.amplitude = clock[2];
   motion_.omega = clock[3];
   motion_.t_start = clock[4];

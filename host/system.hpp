@@ -83,6 +83,9 @@ class System {
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
   double dt() const { return dt_; }
+  // A new step from now on (the pour's fast falls need a smaller one than the taps); the clock is
+  // rebased so time() stays continuous.
+  void set_time_step(double dt);
   const TimeStep& time_step() const { return ts_; }
   const Features& features() const { return feat_; }
   const EngineConfig& config() const { return cfg_; }

@@ -44,6 +44,10 @@ void print_derived(const tapdem::Scene& s, std::ostream& o) {
   o << "# time step: dt = " << g(dt) << " s (" << (s.dt > 0 ? "engine.dt" : "automatic")
     << "), bound " << g(ts.bound) << " s; v_max = " << g(v_max) << " m/s, shortest Hertz contact "
     << g(ts.contact_time) << " s, damping-accuracy limit " << g(ts.damping_limit) << " s\n";
+  const TimeStep tap_ts = derive_time_step(r_min, r_max, s.grain, s.wall, tap_speed_bound(s));
+  if (s.dt == 0 && tap_ts.dt > dt)
+    o << "# after the pour the taps step at dt = " << g(tap_ts.dt) << " s (v_max = " << g(tap_speed_bound(s))
+      << " m/s); the cost below uses the pour's smaller step\n";
   o << "# expected pile height at phi = 0.6: " << g(expected_pile_height(s)) << " m\n";
   o << "# pour: centres inserted within r = " << g(pour_radius(s)) << " m, z in [" << g(s.pour_z_min)
     << ", " << g(pour_z_top(s)) << "] m; impact speed up to " << g(std::sqrt(2 * s.gravity * pour_z_top(s)))

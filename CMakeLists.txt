@@ -17,6 +17,9 @@ option(TAPDEM_BUILD_BENCH "Build the Google Benchmark suite" ON)
 option(TAPDEM_BUILD_FUZZ "Build the libFuzzer scene-loader target (needs clang)" OFF)
 set(TAPDEM_REAL "double" CACHE STRING "Floating-point type of the particle state (double or float)")
 
+# One version string for the binary and the files it writes.
+add_compile_definitions(TAPDEM_VERSION="${PROJECT_VERSION}")
+
 include(cmake/TapdemDeps.cmake)
 include(cmake/TapdemOffload.cmake)
 

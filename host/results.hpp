@@ -13,7 +13,10 @@
 
 namespace tapdem {
 
-inline constexpr const char* kTapdemVersion = "0.1.0";  // keep in step with project(VERSION)
+#ifndef TAPDEM_VERSION
+#define TAPDEM_VERSION "unknown"
+#endif
+inline constexpr const char* kTapdemVersion = TAPDEM_VERSION;  // project(VERSION) in CMakeLists.txt
 
 // One completed tap. Per-layer vectors have n_layers entries; an empty vector means "not computed"
 // and is stored as NaN (doubles) or -1 (grains_per_layer).

@@ -19,7 +19,7 @@ int main(int argc, char** argv) {
   using namespace tapdem;
   CLI::App app{"tapdem: DEM of tapped granular piles and the analysis of their settled frames"};
   app.require_subcommand(1);
-  app.set_version_flag("--version", "tapdem 0.1.0");
+  app.set_version_flag("--version", std::string("tapdem ") + TAPDEM_VERSION);
   auto& cmds = cli::registry();
   std::sort(cmds.begin(), cmds.end(), [](auto& a, auto& b) { return a.order < b.order; });
   std::function<int()> action;

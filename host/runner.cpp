@@ -237,6 +237,7 @@ class Runner {
     const std::uint64_t seed = derive_seed(scene_.seed, static_cast<std::uint64_t>(r_),
                                            static_cast<std::uint64_t>(pours_));
     SettleResult s;
+    settled_.reset();
     sys_ = pour_pile(scene_, seed, &s);
     particle_steps_ += s.steps * sys_->size();
     ++pours_;
@@ -266,8 +267,10 @@ class Runner {
     const std::int64_t tap = static_cast<std::int64_t>(r_) * static_cast<std::int64_t>(schedule_.size()) + index_;
     const TapContext ctx{scene_, spec, tap, index_, r_};
     if (!analyzers_.empty()) {
-      const analysis::Frame before = make_frame(sys);
-      for (const auto& a : analyzers_) a->before_tap(ctx, before, sys);
+      // The pile has not moved since the previous tap's settled frame: reuse it.
+      if (!settled_) settled_ = make_frame(sys);
+      for (const auto& a : analyzers_) a->before_tap(ctx, *settled_, sys);
+      settled_.reset();
     }
     sys.start_tap(spec.amplitude, scene_.omega);
     const SettleResult s = settle(scene_.settle, true);
@@ -289,9 +292,9 @@ class Runner {
     const bool last = index_ + 1 == static_cast<std::int64_t>(schedule_.size());
     const bool keep_frame = (scene_.frames_every > 0 && index_ % scene_.frames_every == 0) || (last && scene_.frames_last);
     if (!analyzers_.empty() || keep_frame) {
-      const analysis::Frame after = make_frame(sys);
-      for (const auto& a : analyzers_) a->after_tap(ctx, after, rec, *results_);
-      if (keep_frame) write_frame(tap, after);
+      settled_ = make_frame(sys);
+      for (const auto& a : analyzers_) a->after_tap(ctx, *settled_, rec, *results_);
+      if (keep_frame) write_frame(tap, *settled_);
     }
     last_phi_ = rec.phi_pile;
     results_->append_tap(rec);
@@ -335,6 +338,7 @@ class Runner {
   std::vector<int> pours_needed_;
   Progress progress_;
   std::unique_ptr<System> sys_;
+  std::optional<analysis::Frame> settled_;  // the static pile after the last tap, if taken
   std::optional<ResultsFile> results_;
   bool sampling_ = false;
   int first_r_ = 0, last_r_ = 0, r_ = 0, pours_ = 0;

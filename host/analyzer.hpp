@@ -21,6 +21,7 @@ struct TapContext {
   std::int64_t tap;    // global tap index (row of /taps)
   std::int64_t index;  // position in the realization's schedule
   int realization;
+  int pile = 0;  // the pile of a batched engine this tap runs in
 };
 
 class Analyzer {
@@ -42,7 +43,7 @@ std::vector<std::unique_ptr<Analyzer>> make_analyzers(const Scene& s);
 // The scene's analysis layers as the analysis library takes them.
 analysis::LayerSpec layer_spec(const Scene& s);
 
-// The engine's state as an analysis frame (syncs the device copy first).
-analysis::Frame make_frame(System& sys);
+// One pile of the engine as an analysis frame, grains in id order (syncs the device copy first).
+analysis::Frame make_frame(System& sys, int pile = 0);
 
 }  // namespace tapdem

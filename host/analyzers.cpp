@@ -9,20 +9,30 @@
 
 namespace tapdem {
 
-analysis::Frame make_frame(System& sys) {
+analysis::Frame make_frame(System& sys, int pile) {
   sys.sync_to_host();
+  // Grains in id order with ids local to the pile: the frame of a pile does not depend on memory
+  // order or on the batch it runs in.
+  const int q = pile < 0 ? 0 : pile;
+  const std::size_t per = static_cast<std::size_t>(sys.pile_size());
+  const std::size_t first = static_cast<std::size_t>(q) * per;
+  const auto& at = sys.index_of_id();
   analysis::Frame f;
-  const auto n = static_cast<std::size_t>(sys.size());
-  f.x.assign(sys.x().begin(), sys.x().end());
-  f.y.assign(sys.y().begin(), sys.y().end());
-  f.z.assign(sys.z().begin(), sys.z().end());
-  f.radius.assign(sys.radius().begin(), sys.radius().end());
-  f.vx.assign(sys.vx().begin(), sys.vx().end());
-  f.vy.assign(sys.vy().begin(), sys.vy().end());
-  f.vz.assign(sys.vz().begin(), sys.vz().end());
-  f.id.assign(sys.id().begin(), sys.id().begin() + static_cast<std::ptrdiff_t>(n));
+  auto take = [&](std::vector<double>& dst, const std::vector<real>& src) {
+    dst.resize(per);
+    for (std::size_t k = 0; k < per; ++k) dst[k] = src[static_cast<std::size_t>(at[first + k])];
+  };
+  take(f.x, sys.x());
+  take(f.y, sys.y());
+  take(f.z, sys.z());
+  take(f.radius, sys.radius());
+  take(f.vx, sys.vx());
+  take(f.vy, sys.vy());
+  take(f.vz, sys.vz());
+  f.id.resize(per);
+  for (std::size_t k = 0; k < per; ++k) f.id[k] = static_cast<int>(k);
   f.container_radius = sys.config().container_radius;
-  f.floor_z = sys.container_z();
+  f.floor_z = sys.container_z(q);
   return f;
 }
 
@@ -60,11 +70,12 @@ class EnergyAnalyzer final : public Analyzer {
       : spec_(layer_spec(s)), radius_(0.5 * s.container_diameter), mgd_(mgd(s)),
         interval_(s.trace_interval), every_(s.trace_every), list_(s.trace_taps) {}
 
-  void before_tap(const TapContext&, const analysis::Frame& f, System& sys) override {
+  void before_tap(const TapContext& ctx, const analysis::Frame& f, System& sys) override {
     const std::vector<int> lab = analysis::layer_labels(f, spec_, radius_);
     std::vector<std::int32_t> by_id(f.size(), -1);
     for (std::size_t i = 0; i < f.size(); ++i) by_id[static_cast<std::size_t>(f.id[i])] = lab[i];
-    sys.set_labels(by_id, spec_.n);
+    pile_ = ctx.pile;
+    sys.set_labels(pile_, by_id, spec_.n);
     trace_ = analysis::EnergyTrace{};
     trace_.n_layers = spec_.n;
   }
@@ -72,7 +83,7 @@ class EnergyAnalyzer final : public Analyzer {
   double sample_interval() const override { return interval_; }
 
   void sample(double t, System& sys) override {
-    const std::vector<double> e = sys.label_energies(0.0);
+    const std::vector<double> e = sys.label_energies(pile_, 0.0);
     const int L = spec_.n;
     if (trace_.grains.empty())
       for (int l = 0; l < L; ++l) trace_.grains.push_back(static_cast<int>(e[l * kNumEnergyFields + kCount]));
@@ -115,6 +126,7 @@ class EnergyAnalyzer final : public Analyzer {
   int every_;
   std::vector<std::int64_t> list_;
   analysis::EnergyTrace trace_;
+  int pile_ = 0;
 };
 
 }  // namespace

@@ -104,7 +104,9 @@ std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, Settle
 
 SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool tap,
                          double sample_interval, const std::function<void(double)>& sample) {
-  const double t_start = tap ? sys.motion().t_start : sys.time();
+  // A tap's time is its own step count (ContainerMotion), so sampling is the same in a batch.
+  const double t_pour = sys.time();
+  auto elapsed = [&] { return tap ? sys.tap_time() : sys.time() - t_pour; };
   const double dt = sys.dt();
   const double threshold = settle_threshold_total(scene, c);
   const std::int64_t check_steps = std::max<std::int64_t>(1, std::llround(c.check_interval / dt));
@@ -115,14 +117,14 @@ SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool 
   int below = 0;
   std::int64_t n = 0;
   const std::int64_t step0 = sys.stats().steps;
-  if (sampling) sample(sys.time() - t_start);
+  if (sampling) sample(elapsed());
   for (;;) {
     const std::int64_t until_check = check_steps - n % check_steps;
     const std::int64_t until_sample = sampling ? sample_steps - n % sample_steps : until_check;
     const std::int64_t k = std::min(until_check, until_sample);
     sys.run(k);
     n += k;
-    if (sampling && n % sample_steps == 0) sample(sys.time() - t_start);
+    if (sampling && n % sample_steps == 0) sample(elapsed());
     if (n % check_steps != 0) continue;
     if (sys.tap_finished()) {
       sys.kinetic_energy(r.ke_trans, r.ke_rot);
@@ -132,9 +134,9 @@ SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool 
         break;
       }
     }
-    if (sys.time() - t_start >= c.max_time) break;
+    if (elapsed() >= c.max_time) break;
   }
-  r.time = sys.time() - t_start;
+  r.time = elapsed();
   r.steps = sys.stats().steps - step0;
   return r;
 }

@@ -61,24 +61,53 @@ void dev_to_device(std::vector<T>& v) {
 }  // namespace
 
 // ---- container motion --------------------------------------------------------------------------
-double ContainerMotion::z(double t) const {
-  if (!active) return 0;
-  const double s = t - t_start;
-  if (s <= 0 || s >= kPi / omega) return 0;
-  return amplitude * std::sin(omega * s);
+double ContainerMotion::z(double tau) const {
+  if (!active || tau <= 0 || tau >= kPi / omega) return 0;
+  return amplitude * std::sin(omega * tau);
 }
-double ContainerMotion::v(double t) const {
-  if (!active) return 0;
-  const double s = t - t_start;
-  if (s < 0 || s > kPi / omega) return 0;
-  return amplitude * omega * std::cos(omega * s);
+double ContainerMotion::v(double tau) const {
+  if (!active || tau < 0 || tau > kPi / omega) return 0;
+  return amplitude * omega * std::cos(omega * tau);
 }
-bool ContainerMotion::finished(double t) const { return t - t_start >= kPi / omega; }
+bool ContainerMotion::finished(double tau) const { return tau >= kPi / omega; }
 
 // ---- construction ------------------------------------------------------------------------------
-System::System(const EngineConfig& cfg, const GrainSet& g) : cfg_(cfg) {
+System::System(const EngineConfig& cfg, const GrainSet& g) : System(cfg, std::vector<GrainSet>{g}) {}
+
+namespace {
+// The piles of a batch side by side, ids offset so pile q holds [q N, (q+1) N).
+GrainSet concatenate(const std::vector<GrainSet>& piles) {
+  if (piles.empty()) throw InputError("run.batch = 0: a batch needs at least one pile");
+  if (piles.size() > static_cast<std::size_t>(kMaxPiles))
+    throw InputError("run.batch = " + std::to_string(piles.size()) + ": must be <= " +
+                     std::to_string(kMaxPiles) + " piles per batch");
+  if (piles.size() == 1) return piles[0];
+  const std::size_t per = piles[0].size();
+  GrainSet all;
+  for (std::size_t q = 0; q < piles.size(); ++q) {
+    const GrainSet& g = piles[q];
+    if (g.size() != per)
+      throw InputError("batch: pile " + std::to_string(q) + " has " + std::to_string(g.size()) +
+                       " grains, pile 0 has " + std::to_string(per) + ": piles of a batch must be equal");
+    auto append = [&](std::vector<double>& dst, const std::vector<double>& src) {
+      if (src.empty()) dst.insert(dst.end(), per, 0.0);
+      else dst.insert(dst.end(), src.begin(), src.end());
+    };
+    append(all.x, g.x); append(all.y, g.y); append(all.z, g.z); append(all.radius, g.radius);
+    append(all.vx, g.vx); append(all.vy, g.vy); append(all.vz, g.vz);
+    append(all.wx, g.wx); append(all.wy, g.wy); append(all.wz, g.wz);
+    for (std::size_t i = 0; i < per; ++i)
+      all.id.push_back(static_cast<std::int32_t>(q * per + (g.id.empty() ? i : static_cast<std::size_t>(g.id[i]))));
+  }
+  return all;
+}
+}  // namespace
+
+System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cfg_(cfg) {
   validate_material(cfg.grain, "grains.");
   validate_material(cfg.wall, "container.wall.");
+  const GrainSet g = concatenate(piles);
+  piles_ = static_cast<int>(piles.size());
   n_ = static_cast<index_t>(g.size());
   if (n_ <= 0) throw InputError("grains.count = 0: must be >= 1");
   if (!(cfg.container_radius > 0))
@@ -118,7 +147,8 @@ System::System(const EngineConfig& cfg, const GrainSet& g) : cfg_(cfg) {
   box_.radius = static_cast<real>(cfg.container_radius);
   box_.has_side = cfg.side_wall;
   box_.has_lid = cfg.lid;
-  box_.z_lid = static_cast<real>(cfg.lid_height);
+  box_.piles = piles_;
+  motions_.assign(static_cast<std::size_t>(piles_), ContainerMotion{});
 
   stride_[0] = stride_[1] = std::max(8, cfg.initial_stride);
   allocate();
@@ -138,6 +168,7 @@ System::System(const EngineConfig& cfg, const GrainSet& g) : cfg_(cfg) {
     inv_mass_[i] = static_cast<real>(1.0 / m);
     inv_inertia_[i] = static_cast<real>(1.0 / (0.4 * m * r * r));
     id_[i] = g.id.empty() ? i : g.id[i];
+    pile_[i] = i / (n_ / piles_);
     label_[i] = -1;
   }
   on_device_ = false;
@@ -146,6 +177,7 @@ System::System(const EngineConfig& cfg, const GrainSet& g) : cfg_(cfg) {
 #endif
   if (on_device_) map_to_device();
   enter();
+  refresh_order();
   update_container();
   rebuild();
   compute_forces();
@@ -154,7 +186,7 @@ System::System(const EngineConfig& cfg, const GrainSet& g) : cfg_(cfg) {
     IntegrateParams zero = iprm_;
     zero.dt = 0;
     TallyView tv = tview();
-    integrate_second_half(pview(), zero, &tv, fwall_z_.data(), box_.vz, on_device_);
+    integrate_second_half(pview(), zero, &tv, fwall_z_.data(), box_, pile_.data(), on_device_);
   }
 }
 
@@ -174,6 +206,8 @@ void System::allocate() {
   for_each_grain_buffer([n](std::vector<real>& v) { v.assign(n, real(0)); });
   id_.assign(n, 0);
   label_.assign(n, -1);
+  pile_.assign(n, 0);
+  order_.assign(n, 0);
   const bool hist = feat_.tangential != TangentialMode::none;
   const std::size_t nw = hist ? kNumWalls * n : 0;
   wall_xi_x_.assign(nw, 0);
@@ -202,12 +236,12 @@ void System::allocate() {
   scratch_real_.assign(n * static_cast<std::size_t>(std::max(stride_[0], stride_[1])), 0);
   scratch_index_.assign(scratch_real_.size(), 0);
   scratch_double_.assign(n, 0);
-  reduce_partial_.assign(2 * reduce_chunks(n_), 0);
+  reduce_partial_.assign(2 * static_cast<std::size_t>(reduce_partials(n_, piles_)), 0);
 }
 
 void System::map_to_device() {
   for_each_grain_buffer([](std::vector<real>& v) { dev_enter(v); });
-  for (auto* v : {&id_, &label_}) dev_enter(*v);
+  for (auto* v : {&id_, &label_, &pile_, &order_}) dev_enter(*v);
   for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_, &scratch_real_}) dev_enter(*v);
   for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
                   &reduce_partial_, &label_partial_})
@@ -223,7 +257,7 @@ void System::map_to_device() {
 
 void System::unmap_from_device() {
   for_each_grain_buffer([](std::vector<real>& v) { dev_exit(v); });
-  for (auto* v : {&id_, &label_}) dev_exit(*v);
+  for (auto* v : {&id_, &label_, &pile_, &order_}) dev_exit(*v);
   for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_, &scratch_real_}) dev_exit(*v);
   for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
                   &reduce_partial_, &label_partial_})
@@ -240,11 +274,141 @@ void System::unmap_from_device() {
 void System::sync_to_host() {
   if (!mapped_) return;
   for_each_grain_buffer([](std::vector<real>& v) { dev_to_host(v); });
-  for (auto* v : {&id_, &label_}) dev_to_host(*v);
+  for (auto* v : {&id_, &label_, &pile_, &order_}) dev_to_host(*v);
   for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_}) dev_to_host(*v);
   for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_}) dev_to_host(*v);
   for (auto* v : {&nl_count_[cur_], &nl_index_[cur_], &nl_pid_[cur_]}) dev_to_host(*v);
   for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]}) dev_to_host(*v);
+}
+
+void System::push_to_device() {
+  if (!mapped_) return;
+  for_each_grain_buffer([](std::vector<real>& v) { dev_to_device(v); });
+  for (auto* v : {&id_, &label_, &pile_, &order_}) dev_to_device(*v);
+  for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_}) dev_to_device(*v);
+  for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_}) dev_to_device(*v);
+  for (auto* v : {&nl_count_[cur_], &nl_index_[cur_], &nl_pid_[cur_]}) dev_to_device(*v);
+  for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]}) dev_to_device(*v);
+}
+
+// ---- batching ----------------------------------------------------------------------------------
+std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
+  if (solos.empty()) throw InputError("run.batch = 0: a batch needs at least one pile");
+  const System& s0 = *solos[0];
+  for (std::size_t q = 0; q < solos.size(); ++q) {
+    const System& s = *solos[q];
+    if (s.piles_ != 1 || s.n_ != s0.n_ || s.dt_ != s0.dt_ || s.n_labels_ != s0.n_labels_ ||
+        s.feat_.tangential != s0.feat_.tangential || s.feat_.polydisperse != s0.feat_.polydisperse ||
+        s.feat_.tally != s0.feat_.tally || s.feat_.moving_walls != s0.feat_.moving_walls)
+      throw InputError("batch: pile " + std::to_string(q) +
+                       " differs from pile 0 (grains, time step, labels or kernel features): a batch holds "
+                       "realizations of one scene");
+  }
+  std::vector<GrainSet> sets;
+  for (System* s : solos) {
+    s->sync_to_host();
+    GrainSet g;
+    auto put = [&](std::vector<double>& d, const std::vector<real>& v) { d.assign(v.begin(), v.end()); };
+    put(g.x, s->x_); put(g.y, s->y_); put(g.z, s->z_); put(g.radius, s->radius_);
+    put(g.vx, s->vx_); put(g.vy, s->vy_); put(g.vz, s->vz_);
+    put(g.wx, s->wx_); put(g.wy, s->wy_); put(g.wz, s->wz_);
+    g.id.assign(s->id_.begin(), s->id_.end());
+    sets.push_back(std::move(g));
+  }
+  EngineConfig cfg = s0.cfg_;
+  cfg.dt = 0;  // the step is taken over below (a tap step may exceed the construction-time rule)
+  auto b = std::make_unique<System>(cfg, sets);
+  b->cfg_ = s0.cfg_;
+  b->sync_to_host();
+  b->ts_ = s0.ts_;
+  b->step_in_epoch_ = 0;
+  b->dt_ = s0.dt_;
+  b->fprm_.dt = static_cast<real>(b->dt_);
+  b->iprm_.dt = static_cast<real>(b->dt_);
+  b->t0_ = s0.time();
+  b->n_labels_ = s0.n_labels_;
+  b->label_partial_.assign(
+      static_cast<std::size_t>(reduce_partials(b->n_, b->piles_)) * b->n_labels_ * kNumEnergyFields, 0);
+  if (b->mapped_) dev_enter(b->label_partial_);
+  const index_t per = s0.n_;
+  for (index_t i = 0; i < b->n_; ++i) {
+    const index_t q = b->pile_[i];
+    b->copy_grain_state(i, *solos[static_cast<std::size_t>(q)], -q * per);
+  }
+  for (std::size_t q = 0; q < solos.size(); ++q) b->motions_[q] = solos[q]->motions_[0];
+  b->push_to_device();
+  b->update_container();
+  return b;
+}
+
+std::unique_ptr<System> System::extract(int pile) {
+  if (pile < 0 || pile >= piles_)
+    throw InputError("pile = " + std::to_string(pile) + ": must be in [0, " + std::to_string(piles_) + ")");
+  sync_to_host();
+  const index_t per = n_ / piles_, first = pile * per;
+  GrainSet g;
+  auto take = [&](std::vector<double>& d, const std::vector<real>& v) {
+    d.resize(static_cast<std::size_t>(per));
+    for (index_t k = 0; k < per; ++k) d[k] = v[order_[first + k]];
+  };
+  take(g.x, x_); take(g.y, y_); take(g.z, z_); take(g.radius, radius_);
+  take(g.vx, vx_); take(g.vy, vy_); take(g.vz, vz_);
+  take(g.wx, wx_); take(g.wy, wy_); take(g.wz, wz_);
+  EngineConfig cfg = cfg_;
+  cfg.dt = 0;
+  auto s = std::make_unique<System>(cfg, g);
+  s->cfg_ = cfg_;
+  s->sync_to_host();
+  s->ts_ = ts_;
+  s->t0_ = time();
+  s->step_in_epoch_ = 0;
+  s->dt_ = dt_;
+  s->fprm_.dt = static_cast<real>(dt_);
+  s->iprm_.dt = static_cast<real>(dt_);
+  s->n_labels_ = n_labels_;
+  if (s->mapped_) dev_exit(s->label_partial_);
+  s->label_partial_.assign(
+      static_cast<std::size_t>(reduce_partials(s->n_, 1)) * s->n_labels_ * kNumEnergyFields, 0);
+  if (s->mapped_) dev_enter(s->label_partial_);
+  for (index_t i = 0; i < s->n_; ++i) s->copy_grain_state(i, *this, first);
+  s->motions_[0] = motions_[static_cast<std::size_t>(pile)];
+  s->push_to_device();
+  s->update_container();
+  return s;
+}
+
+void System::copy_grain_state(index_t i, const System& src, index_t delta) {
+  // Everything the next step reads that construction recomputed: forces and torques of the
+  // current state (computing them advanced the springs), spring histories, ledgers, labels.
+  const index_t j = src.order_[id_[i] + delta];
+  for (auto [dst, from] : {std::pair{&fx_, &src.fx_}, {&fy_, &src.fy_}, {&fz_, &src.fz_},
+                           {&tx_, &src.tx_}, {&ty_, &src.ty_}, {&tz_, &src.tz_}, {&fwall_z_, &src.fwall_z_}})
+    (*dst)[i] = (*from)[j];
+  label_[i] = src.label_[j];
+  for (auto [dst, from] : {std::pair{&work_contact_, &src.work_contact_}, {&work_wall_, &src.work_wall_},
+                           {&power_contact_, &src.power_contact_}, {&power_wall_, &src.power_wall_}})
+    if (!from->empty()) (*dst)[i] = (*from)[j];
+  if (!src.wall_xi_x_.empty())
+    for (int w = 0; w < kNumWalls; ++w) {
+      wall_xi_x_[w * n_ + i] = src.wall_xi_x_[w * src.n_ + j];
+      wall_xi_y_[w * n_ + i] = src.wall_xi_y_[w * src.n_ + j];
+      wall_xi_z_[w * n_ + i] = src.wall_xi_z_[w * src.n_ + j];
+    }
+  if (nl_xi_x_[cur_].empty()) return;
+  // Spring histories by partner id: both rows are sorted by partner id.
+  const index_t bs = stride_[cur_], ss = src.stride_[src.cur_], on = src.nl_count_[src.cur_][j];
+  const index_t* opid = src.nl_pid_[src.cur_].data() + j * ss;
+  index_t o = 0;
+  for (index_t k = 0; k < nl_count_[cur_][i]; ++k) {
+    const std::size_t slot = static_cast<std::size_t>(i * bs + k);
+    const index_t want = nl_pid_[cur_][slot] + delta;
+    while (o < on && opid[o] < want) ++o;
+    const bool found = o < on && opid[o] == want;
+    const std::size_t from = static_cast<std::size_t>(j * ss + o);
+    nl_xi_x_[cur_][slot] = found ? src.nl_xi_x_[src.cur_][from] : real(0);
+    nl_xi_y_[cur_][slot] = found ? src.nl_xi_y_[src.cur_][from] : real(0);
+    nl_xi_z_[cur_][slot] = found ? src.nl_xi_z_[src.cur_][from] : real(0);
+  }
 }
 
 // ---- views -------------------------------------------------------------------------------------
@@ -258,6 +422,7 @@ ParticleView System::pview() {
   p.tx = tx_.data(); p.ty = ty_.data(); p.tz = tz_.data();
   p.radius = radius_.data(); p.inv_mass = inv_mass_.data(); p.inv_inertia = inv_inertia_.data();
   p.id = id_.data();
+  p.pile = pile_.data();
   p.x0 = x0_.data(); p.y0 = y0_.data(); p.z0 = z0_.data();
   return p;
 }
@@ -300,7 +465,7 @@ void System::rebuild() {
   ParticleView p = pview();
   real lo[3], hi[3];
   bounding_box(p, lo, hi, on_device_);
-  grid_ = make_grid(lo, hi, cutoff_, max_cells_);
+  grid_ = make_grid(lo, hi, cutoff_, max_cells_, piles_);
   CellView c{n_, max_cells_, cell_key_.data(), cell_count_.data(), cell_start_.data(),
              cell_sorted_.data()};
   bin_particles(p, grid_, c, on_device_);
@@ -380,6 +545,7 @@ void System::reorder() {
   for_each_grain_buffer([&](std::vector<real>& v) { permute_rows(v, 1, 0); });
   permute_int(id_, 1);
   permute_int(label_, 1);
+  permute_int(pile_, 1);
   permute_int(nl_count_[cur_], 1);
   permute_int(nl_pid_[cur_], stride_[cur_]);
   for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]})
@@ -387,18 +553,21 @@ void System::reorder() {
   for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_})
     for (int w = 0; w < kNumWalls; ++w) permute_rows(*v, 1, w * n_);
   for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_}) permute_double(*v);
+  refresh_order();
   ++stats_.reorders;
 }
 
+void System::refresh_order() { invert_ids(id_.data(), n_, order_.data(), on_device_); }
+
 // ---- stepping ----------------------------------------------------------------------------------
 void System::update_container() {
-  const double t = time();
-  box_.z_floor = static_cast<real>(motion_.z(t));
-  box_.vz = static_cast<real>(motion_.v(t));
-  if (motion_.active && motion_.finished(t)) {
-    motion_.active = false;  // the container is back at rest
-    box_.z_floor = 0;
-    box_.vz = 0;
+  for (int q = 0; q < piles_; ++q) {
+    ContainerMotion& m = motions_[static_cast<std::size_t>(q)];
+    const double tau = static_cast<double>(m.steps) * dt_;
+    if (m.active && m.finished(tau)) m.active = false;  // the container is back at rest
+    box_.z_floor[q] = static_cast<real>(m.z(tau));
+    box_.vz[q] = static_cast<real>(m.v(tau));
+    box_.z_lid[q] = static_cast<real>(cfg_.lid_height) + box_.z_floor[q];
   }
 }
 
@@ -413,12 +582,26 @@ void System::set_time_step(double dt) {
 }
 
 void System::start_tap(double amplitude, double omega) {
+  for (int q = 0; q < piles_; ++q) start_tap(q, amplitude, omega);
+}
+
+void System::start_tap(int pile, double amplitude, double omega) {
   if (!feat_.moving_walls)
     throw InputError("tap requested but the engine was built without moving walls");
-  motion_.amplitude = amplitude;
-  motion_.omega = omega;
-  motion_.t_start = time();
-  motion_.active = true;
+  if (pile < 0 || pile >= piles_)
+    throw InputError("pile = " + std::to_string(pile) + ": must be in [0, " + std::to_string(piles_) + ")");
+  ContainerMotion& m = motions_[static_cast<std::size_t>(pile)];
+  m.amplitude = amplitude;
+  m.omega = omega;
+  m.t_start = time();
+  m.steps = 0;
+  m.active = true;
+}
+
+bool System::tap_finished() const {
+  for (const auto& m : motions_)
+    if (m.active) return false;
+  return true;
 }
 
 void System::compute_forces() {
@@ -432,15 +615,16 @@ void System::step() {
   integrate_first_half(p, iprm_, on_device_);
   ++step_in_epoch_;
   ++stats_.steps;
+  for (auto& m : motions_) ++m.steps;
   update_container();
   const real half = skin_ * real(0.5);
   if (max_displacement2(p, on_device_) > half * half) rebuild();
   compute_forces();
   if (feat_.tally) {
     TallyView tv = tview();
-    integrate_second_half(p, iprm_, &tv, fwall_z_.data(), box_.vz, on_device_);
+    integrate_second_half(p, iprm_, &tv, fwall_z_.data(), box_, pile_.data(), on_device_);
   } else {
-    integrate_second_half(p, iprm_, nullptr, nullptr, 0, on_device_);
+    integrate_second_half(p, iprm_, nullptr, nullptr, box_, pile_.data(), on_device_);
   }
   if (cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0) check_now();
 }
@@ -477,35 +661,66 @@ void System::check_now() {
 }
 
 // ---- reductions and queries -------------------------------------------------------------------
-void System::kinetic_energy(double& trans, double& rot) {
+void System::kinetic_energy(int pile, double& trans, double& rot) {
   enter();
-  tapdem::kinetic_energy(pview(), reduce_partial_.data(), trans, rot, on_device_);
+  std::vector<double> t(static_cast<std::size_t>(piles_)), r(t.size());
+  tapdem::kinetic_energy(pview(), order_.data(), piles_, reduce_partial_.data(), t.data(), r.data(),
+                         on_device_);
+  if (pile >= 0) {
+    trans = t[static_cast<std::size_t>(pile)];
+    rot = r[static_cast<std::size_t>(pile)];
+    return;
+  }
+  trans = rot = 0;
+  for (int q = 0; q < piles_; ++q) {
+    trans += t[static_cast<std::size_t>(q)];
+    rot += r[static_cast<std::size_t>(q)];
+  }
 }
 
-void System::set_labels(const std::vector<std::int32_t>& label_by_id, int n_labels) {
+void System::kinetic_energy(double& trans, double& rot) { kinetic_energy(-1, trans, rot); }
+
+void System::set_labels(int pile, const std::vector<std::int32_t>& label_by_id, int n_labels) {
   sync_to_host();
+  const index_t per = n_ / piles_;
   for (index_t i = 0; i < n_; ++i) {
-    const std::size_t k = static_cast<std::size_t>(id_[i]);
+    if (pile >= 0 && pile_[i] != pile) continue;
+    const std::size_t k = static_cast<std::size_t>(pile >= 0 ? id_[i] - pile * per : id_[i]);
     label_[i] = k < label_by_id.size() ? label_by_id[k] : -1;
   }
   if (n_labels != n_labels_) {
     if (mapped_) dev_exit(label_partial_);
     label_partial_.assign(
-        static_cast<std::size_t>(reduce_chunks(n_)) * n_labels * kNumEnergyFields, 0);
+        static_cast<std::size_t>(reduce_partials(n_, piles_)) * n_labels * kNumEnergyFields, 0);
     if (mapped_) dev_enter(label_partial_);
     n_labels_ = n_labels;
   }
   dev_to_device(label_);
 }
 
-std::vector<double> System::label_energies(double z_ref) {
+void System::set_labels(const std::vector<std::int32_t>& label_by_id, int n_labels) {
+  if (piles_ == 1) return set_labels(0, label_by_id, n_labels);
+  // Whole-batch ids: each pile gets its slice, labels counted per pile.
+  const std::size_t per = static_cast<std::size_t>(n_ / piles_);
+  for (int q = 0; q < piles_; ++q) {
+    std::vector<std::int32_t> part(per, -1);
+    for (std::size_t k = 0; k < per && q * per + k < label_by_id.size(); ++k) part[k] = label_by_id[q * per + k];
+    set_labels(q, part, n_labels);
+  }
+}
+
+std::vector<double> System::label_energies(int pile, double z_ref) {
   enter();
-  std::vector<double> out(static_cast<std::size_t>(n_labels_) * kNumEnergyFields, 0.0);
+  const int lo = pile >= 0 ? pile : 0, hi = pile >= 0 ? pile + 1 : piles_;
+  std::vector<double> out(static_cast<std::size_t>(hi - lo) * n_labels_ * kNumEnergyFields, 0.0);
   if (n_labels_ == 0) return out;
-  tapdem::label_energies(pview(), label_.data(), n_labels_, static_cast<real>(cfg_.gravity),
-                         static_cast<real>(z_ref), label_partial_.data(), out.data(), on_device_);
+  tapdem::label_energies(pview(), order_.data(), piles_, lo, hi, label_.data(), n_labels_,
+                         static_cast<real>(cfg_.gravity), static_cast<real>(z_ref),
+                         label_partial_.data(), out.data(), on_device_);
   return out;
 }
+
+std::vector<double> System::label_energies(double z_ref) { return label_energies(piles_ == 1 ? 0 : -1, z_ref); }
 
 std::int64_t System::count_contacts() {
   sync_to_host();
@@ -545,7 +760,7 @@ void System::for_each_named_real(F&& f) {
 
 template <class F>
 void System::for_each_named_index(F&& f) {
-  f("id", id_); f("label", label_);
+  f("id", id_); f("label", label_); f("pile", pile_);
   f("nl_count", nl_count_[cur_]); f("nl_index", nl_index_[cur_]); f("nl_pid", nl_pid_[cur_]);
 }
 
@@ -560,14 +775,21 @@ System::Snapshot System::snapshot() {
   s.reals["work_wall"] = work_wall_;
   s.reals["power_contact"] = power_contact_;
   s.reals["power_wall"] = power_wall_;
-  s.reals["clock"] = {t0_, dt_, motion_.amplitude, motion_.omega, motion_.t_start,
-                      motion_.active ? 1.0 : 0.0};
+  s.reals["clock"] = {t0_, dt_};
+  std::vector<double> mot;
+  std::vector<std::int64_t> msteps;
+  for (const auto& m : motions_) {
+    mot.insert(mot.end(), {m.amplitude, m.omega, m.t_start, m.active ? 1.0 : 0.0});
+    msteps.push_back(m.steps);
+  }
+  s.reals["motion"] = mot;
+  s.ints["motion_steps"] = msteps;
   auto puti = [&](const char* name, std::vector<index_t>& v) {
     s.ints[name] = std::vector<std::int64_t>(v.begin(), v.end());
   };
   for_each_named_index(puti);
   s.ints["counters"] = {step_in_epoch_, stats_.steps, stats_.rebuilds, stats_.reorders,
-                        stats_.overflows, stride_[cur_], n_labels_, n_};
+                        stats_.overflows, stride_[cur_], n_labels_, n_, piles_};
   return s;
 }
 
@@ -584,11 +806,14 @@ void System::restore(const Snapshot& s) {
       throw IoError("checkpoint: dataset '" + name + "' is missing or has the wrong size");
     return it->second;
   };
-  const auto& ctr = needi("counters", 8);
-  if (ctr[7] != n_)
-    throw IoError("checkpoint: it holds " + std::to_string(ctr[7]) + " grains, the scene " +
-                  std::to_string(n_));
-  const auto& clock = need("clock", 6);
+  const auto& ctr = needi("counters", 9);
+  if (ctr[7] != n_ || ctr[8] != piles_)
+    throw IoError("checkpoint: it holds " + std::to_string(ctr[8]) + " piles of " +
+                  std::to_string(ctr[7] / std::max<std::int64_t>(1, ctr[8])) + " grains, the scene " +
+                  std::to_string(piles_) + " of " + std::to_string(n_ / piles_));
+  const auto& clock = need("clock", 2);
+  const auto& mot = need("motion", 4 * static_cast<std::size_t>(piles_));
+  const auto& msteps = needi("motion_steps", static_cast<std::size_t>(piles_));
   if (!(std::isfinite(clock[1]) && clock[1] > 0))
     throw IoError("checkpoint: time step " + format_value(clock[1]) + " is not a positive number");
   if (mapped_) unmap_from_device();
@@ -607,10 +832,14 @@ void System::restore(const Snapshot& s) {
   dt_ = clock[1];  // the run may have switched steps after its pour
   fprm_.dt = static_cast<real>(dt_);
   iprm_.dt = static_cast<real>(dt_);
-  motion_.amplitude = clock[2];
-  motion_.omega = clock[3];
-  motion_.t_start = clock[4];
-  motion_.active = clock[5] != 0;
+  for (int q = 0; q < piles_; ++q) {
+    ContainerMotion& m = motions_[static_cast<std::size_t>(q)];
+    m.amplitude = mot[4 * q];
+    m.omega = mot[4 * q + 1];
+    m.t_start = mot[4 * q + 2];
+    m.active = mot[4 * q + 3] != 0;
+    m.steps = msteps[static_cast<std::size_t>(q)];
+  }
   for_each_named_index([&](const char* name, std::vector<index_t>& v) {
     const auto& src = needi(name, v.size());
     for (std::size_t k = 0; k < v.size(); ++k) v[k] = static_cast<index_t>(src[k]);
@@ -628,8 +857,9 @@ void System::restore(const Snapshot& s) {
   }
   n_labels_ = static_cast<int>(ctr[6]);
   label_partial_.assign(
-      static_cast<std::size_t>(reduce_chunks(n_)) * n_labels_ * kNumEnergyFields, 0);
+      static_cast<std::size_t>(reduce_partials(n_, piles_)) * n_labels_ * kNumEnergyFields, 0);
   if (on_device_) map_to_device();
+  refresh_order();
   update_container();
 }
 

@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -23,14 +24,18 @@ struct GrainSet {
   std::size_t size() const { return x.size(); }
 };
 
-// Prescribed container motion: a half-sine displacement z = A sin(omega (t - t0)) for
-// 0 <= t - t0 <= pi/omega, at rest (z = 0) otherwise.
+// Prescribed container motion: a half-sine displacement z = A sin(omega tau) for
+// 0 <= tau <= pi/omega, at rest (z = 0) otherwise. tau = steps x dt is the tap's own clock, counted
+// in steps since the launch, so a pile's motion never depends on the global clock (a batched pile
+// moves exactly as it would alone).
 struct ContainerMotion {
-  double amplitude = 0, omega = 0, t_start = 0;
+  double amplitude = 0, omega = 0;
+  double t_start = 0;        // the global clock at the launch (informational)
+  std::int64_t steps = 0;    // steps since the launch (counts on after the motion has ended)
   bool active = false;
-  double z(double t) const;
-  double v(double t) const;
-  bool finished(double t) const;
+  double z(double tau) const;
+  double v(double tau) const;
+  bool finished(double tau) const;
 };
 
 struct EngineConfig {
@@ -60,9 +65,17 @@ struct EngineStats {
   std::int64_t steps = 0, rebuilds = 0, reorders = 0, overflows = 0;
 };
 
+// One pile, or a batched ensemble of piles: independent containers (same scene) stepped by the same
+// kernel launches, each with its own tap phase. Pile q holds ids [q N, (q+1) N) for N grains per
+// pile; its trajectory is bitwise the one it would have alone (tests/host/test_batch.cpp).
 class System {
  public:
   System(const EngineConfig& cfg, const GrainSet& grains);
+  System(const EngineConfig& cfg, const std::vector<GrainSet>& piles);
+  // A batch of already-running single piles (same scene), each continuing exactly as it would alone.
+  static std::unique_ptr<System> batch(const std::vector<System*>& solos);
+  // Pile `pile` as a single-pile engine that continues exactly as it would in the batch.
+  std::unique_ptr<System> extract(int pile);
   ~System();
   System(const System&) = delete;
   System& operator=(const System&) = delete;
@@ -74,12 +87,18 @@ class System {
   // Host-thread policy for this engine's loops (set at each public entry: engines may coexist).
   void enter() const { g_host_parallel = n_ >= cfg_.parallel_min_grains; }
 
-  // Container motion from the current time on (a tap), and its state.
+  // Container motion from the current step on (a tap), and its state; without a pile argument,
+  // every pile (or pile 0 for the queries).
   void start_tap(double amplitude, double omega);
-  bool tap_finished() const { return !motion_.active || motion_.finished(time()); }
-  const ContainerMotion& motion() const { return motion_; }
-  double container_z() const { return box_.z_floor; }
-  double container_vz() const { return box_.vz; }
+  void start_tap(int pile, double amplitude, double omega);
+  bool tap_finished() const;
+  bool tap_finished(int pile) const { return !motions_[pile].active; }
+  const ContainerMotion& motion(int pile = 0) const { return motions_[pile]; }
+  double tap_time(int pile = 0) const { return static_cast<double>(motions_[pile].steps) * dt_; }
+  double container_z(int pile = 0) const { return box_.z_floor[pile]; }
+  double container_vz(int pile = 0) const { return box_.vz[pile]; }
+  int piles() const { return piles_; }
+  index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
   double dt() const { return dt_; }
@@ -94,11 +113,16 @@ class System {
   index_t stride() const { return stride_[cur_]; }
   bool on_device() const { return on_device_; }
 
-  // Reductions (deterministic for any thread count).
+  // Reductions (deterministic for any thread count, memory order and batch): the whole system,
+  // or one pile.
   void kinetic_energy(double& trans, double& rot);
-  // Per-label sums (see label_energies in kernels/reduce.hpp); labels set by set_labels.
+  void kinetic_energy(int pile, double& trans, double& rot);
+  // Per-label sums (see label_energies in kernels/reduce.hpp); labels set by set_labels. Labels
+  // are per pile: with a pile argument, label_by_id is indexed by the id within that pile.
   void set_labels(const std::vector<std::int32_t>& label_by_id, int n_labels);
+  void set_labels(int pile, const std::vector<std::int32_t>& label_by_id, int n_labels);
   std::vector<double> label_energies(double z_ref);
+  std::vector<double> label_energies(int pile, double z_ref);
   int n_labels() const { return n_labels_; }
 
   // Copies the state to the host arrays (a no-op without a device) and gives read access.
@@ -119,6 +143,8 @@ class System {
   const std::vector<real>& inv_mass() const { return inv_mass_; }
   const std::vector<real>& inv_inertia() const { return inv_inertia_; }
   const std::vector<std::int32_t>& id() const { return id_; }
+  const std::vector<std::int32_t>& pile_of() const { return pile_; }
+  const std::vector<std::int32_t>& index_of_id() const { return order_; }
   const std::vector<double>& work_contact() const { return work_contact_; }
   const std::vector<double>& work_wall() const { return work_wall_; }
 
@@ -142,9 +168,12 @@ class System {
   void allocate();
   void map_to_device();
   void unmap_from_device();
+  void push_to_device();
+  void copy_grain_state(index_t i, const System& src, index_t id_delta);
   void rebuild();
   void reorder();
   void update_container();
+  void refresh_order();
   ParticleView pview();
   NeighborView nview(int which);
   WallHistoryView wview();
@@ -167,8 +196,9 @@ class System {
   real skin_ = 0, cutoff_ = 0, r_max_ = 0, r_min_ = 0;
   index_t max_cells_ = 0;
   bool on_device_ = false, mapped_ = false;
+  int piles_ = 1;
   ContainerState box_;
-  ContainerMotion motion_;
+  std::vector<ContainerMotion> motions_;
   EngineStats stats_;
   CellGrid grid_;
   int cur_ = 0;  // which neighbor buffer is current
@@ -176,7 +206,7 @@ class System {
 
   std::vector<real> x_, y_, z_, vx_, vy_, vz_, wx_, wy_, wz_, fx_, fy_, fz_, tx_, ty_, tz_;
   std::vector<real> radius_, inv_mass_, inv_inertia_, x0_, y0_, z0_;
-  std::vector<std::int32_t> id_, label_;
+  std::vector<std::int32_t> id_, label_, pile_, order_;
   std::vector<real> wall_xi_x_, wall_xi_y_, wall_xi_z_, fwall_z_;
   std::vector<double> work_contact_, work_wall_, power_contact_, power_wall_;
   std::vector<index_t> nl_count_[2], nl_index_[2], nl_pid_[2];

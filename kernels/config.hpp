@@ -7,6 +7,9 @@
 #ifndef TAPDEM_REAL_TYPE
 #define TAPDEM_REAL_TYPE double
 #endif
+#ifndef TAPDEM_ACCUM_TYPE
+#define TAPDEM_ACCUM_TYPE TAPDEM_REAL_TYPE
+#endif
 #ifndef TAPDEM_OFFLOAD
 #define TAPDEM_OFFLOAD 0
 #endif
@@ -14,6 +17,9 @@
 namespace tapdem {
 
 using real = TAPDEM_REAL_TYPE;  // particle state; accumulations that must not drift use double
+// Per-grain force/torque sums and the integrator's updates; `double` with a `float` state gives the
+// "float storage, double accumulation" build (docs/accuracy.md).
+using accum = TAPDEM_ACCUM_TYPE;
 using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots fits easily)
 
 // Host threads pay a barrier per loop; below a few thousand grains one thread is faster, so the

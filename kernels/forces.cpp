@@ -7,7 +7,7 @@ namespace tapdem {
 
 namespace {
 
-template <TangentialMode Mode, bool Poly, bool Moving, bool Tally>
+template <TangentialMode Mode, bool Poly, bool Moving, bool Batched, bool Tally>
 void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const WallHistoryView& wh,
                          const ContainerState& box, const ForceParams& prm, real* fwall_z,
                          bool on_device) {
@@ -25,9 +25,10 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
   const real dt = prm.dt;
   const real mono_r = prm.mono_radius, mono_m = prm.mono_mass;
   const real mono_rstar = mono_r * real(0.5), mono_mstar = mono_m * real(0.5);
-  const real R = box.radius, zf = box.z_floor, zl = box.z_lid;
-  const real vwall = Moving ? box.vz : real(0);
+  const real R = box.radius;
   const bool side = box.has_side, lid = box.has_lid;
+  const ContainerState bx = box;  // by value: each pile's floor, lid and velocity
+  const index_t* pile = p.pile;
 
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
@@ -42,7 +43,10 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
     }
     const real imi = Poly ? inv_mass[i] : real(0);
     const real mi = Poly ? real(1) / imi : mono_m;
-    real sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
+    const index_t q = Batched ? pile[i] : 0;
+    const real zf = bx.z_floor[q], zl = bx.z_lid[q];
+    const real vwall = Moving ? bx.vz[q] : real(0);
+    accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
     const index_t row = i * stride, m = cnt[i];
     for (index_t s = 0; s < m; ++s) {
       const index_t j = idx[row + s];
@@ -105,7 +109,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
     }
 
     // Walls: a grain of infinite radius and mass, so R* = r_i and m* = m_i.
-    real fwall = 0;
+    accum fwall = 0;
     for (int w = 0; w < kNumWalls; ++w) {
       real delta, nx, ny, nz;
       if (w == kWallFloor) {
@@ -167,36 +171,39 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
         stz -= ri * (nx * c.fty - ny * c.ftx);
       }
     }
-    fx[i] = sfx;
-    fy[i] = sfy;
-    fz[i] = sfz;
+    fx[i] = static_cast<real>(sfx);
+    fy[i] = static_cast<real>(sfy);
+    fz[i] = static_cast<real>(sfz);
     if constexpr (kFriction) {
-      tx[i] = stx;
-      ty[i] = sty;
-      tz[i] = stz;
+      tx[i] = static_cast<real>(stx);
+      ty[i] = static_cast<real>(sty);
+      tz[i] = static_cast<real>(stz);
     }
-    if constexpr (Tally) fwz[i] = fwall;
+    if constexpr (Tally) fwz[i] = static_cast<real>(fwall);
   }
 }
 
-template <TangentialMode Mode, bool Poly, bool Moving>
+template <TangentialMode Mode, bool Poly, bool Moving, bool Batched>
 void pick_tally(const Features& f, const ParticleView& p, const NeighborView& nl,
                 const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                 real* fwall_z, bool dev) {
   if (f.tally)
-    contact_forces_impl<Mode, Poly, Moving, true>(p, nl, wh, box, prm, fwall_z, dev);
+    contact_forces_impl<Mode, Poly, Moving, Batched, true>(p, nl, wh, box, prm, fwall_z, dev);
   else
-    contact_forces_impl<Mode, Poly, Moving, false>(p, nl, wh, box, prm, fwall_z, dev);
+    contact_forces_impl<Mode, Poly, Moving, Batched, false>(p, nl, wh, box, prm, fwall_z, dev);
 }
 
 template <TangentialMode Mode, bool Poly>
 void pick_moving(const Features& f, const ParticleView& p, const NeighborView& nl,
                  const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                  real* fwall_z, bool dev) {
-  if (f.moving_walls)
-    pick_tally<Mode, Poly, true>(f, p, nl, wh, box, prm, fwall_z, dev);
+  // Static containers are the same for every pile, so only moving ones need the per-pile lookup.
+  if (f.moving_walls && box.piles > 1)
+    pick_tally<Mode, Poly, true, true>(f, p, nl, wh, box, prm, fwall_z, dev);
+  else if (f.moving_walls)
+    pick_tally<Mode, Poly, true, false>(f, p, nl, wh, box, prm, fwall_z, dev);
   else
-    pick_tally<Mode, Poly, false>(f, p, nl, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, false, false>(f, p, nl, wh, box, prm, fwall_z, dev);
 }
 
 template <TangentialMode Mode>

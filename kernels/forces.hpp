@@ -23,6 +23,7 @@ struct ForceParams {
   real mono_mass = 0;
 };
 
+// With box.piles > 1 (a batched ensemble), p.pile says which container each grain is in.
 // Gather formulation: thread i sums the forces of its own contacts (full list, no atomics), so the
 // result does not depend on the thread count. Writes f, t (and fwall_z when tally is on).
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,

@@ -14,16 +14,16 @@ void integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
   const bool rot = prm.rotation;
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
-    const real a = h * im[i];
-    const real ux = vx[i] + a * fx[i] + h * gx;
-    const real uy = vy[i] + a * fy[i] + h * gy;
-    const real uz = vz[i] + a * fz[i] + h * gz;
-    vx[i] = ux;
-    vy[i] = uy;
-    vz[i] = uz;
-    x[i] += dt * ux;
-    y[i] += dt * uy;
-    z[i] += dt * uz;
+    const accum a = h * im[i];
+    const accum ux = accum(vx[i]) + a * fx[i] + h * gx;
+    const accum uy = accum(vy[i]) + a * fy[i] + h * gy;
+    const accum uz = accum(vz[i]) + a * fz[i] + h * gz;
+    vx[i] = static_cast<real>(ux);
+    vy[i] = static_cast<real>(uy);
+    vz[i] = static_cast<real>(uz);
+    x[i] = static_cast<real>(accum(x[i]) + dt * ux);
+    y[i] = static_cast<real>(accum(y[i]) + dt * uy);
+    z[i] = static_cast<real>(accum(z[i]) + dt * uz);
     if (rot) {
       const real b = h * ii[i];
       wx[i] += b * tx[i];
@@ -34,8 +34,8 @@ void integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
 }
 
 void integrate_second_half(const ParticleView& p, const IntegrateParams& prm,
-                           const TallyView* tally, const real* fwall_z, real wall_vz,
-                           bool on_device) {
+                           const TallyView* tally, const real* fwall_z,
+                           const ContainerState& box, const index_t* pile, bool on_device) {
   (void)on_device;
   const index_t n = p.n;
   real *vx = p.vx, *vy = p.vy, *vz = p.vz, *wx = p.wx, *wy = p.wy, *wz = p.wz;
@@ -62,9 +62,12 @@ void integrate_second_half(const ParticleView& p, const IntegrateParams& prm,
   double *wc = tally->work_contact, *ww = tally->work_wall, *pc = tally->power_contact,
          *pw = tally->power_wall;
   const real* fwz = fwall_z;
-  const double dt = prm.dt, vwall = wall_vz;
+  const double dt = prm.dt;
+  const ContainerState bx = box;
+  const bool batched = bx.piles > 1;
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
+    const double vwall = bx.vz[batched ? pile[i] : 0];
     const real a = h * im[i];
     vx[i] += a * fx[i] + h * gx;
     vy[i] += a * fy[i] + h * gy;

@@ -18,7 +18,7 @@ void integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
 // v += dt/2 (f/m + g); w += dt/2 t/I. With a tally, also accumulates the contact and wall work
 // by the trapezoid rule from the powers at the previous and current step.
 void integrate_second_half(const ParticleView& p, const IntegrateParams& prm,
-                           const TallyView* tally, const real* fwall_z, real wall_vz,
-                           bool on_device);
+                           const TallyView* tally, const real* fwall_z,
+                           const ContainerState& box, const index_t* pile, bool on_device);
 
 }  // namespace tapdem

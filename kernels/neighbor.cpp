@@ -45,8 +45,11 @@ void bounding_box(const ParticleView& p, real lo[3], real hi[3], bool on_device)
   hi[2] = Mz;
 }
 
-CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_cells) {
+CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_cells,
+                   index_t piles) {
   CellGrid g;
+  g.piles = piles < 1 ? 1 : piles;
+  max_cells /= g.piles;
   real size = cutoff;
   for (;;) {
     const real ext[3] = {hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]};
@@ -65,9 +68,10 @@ CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_
 
 void bin_particles(const ParticleView& p, const CellGrid& g, const CellView& c, bool on_device) {
   (void)on_device;
-  const index_t n = p.n, ncell = g.ncell();
+  const index_t n = p.n, ncell = g.total_cells(), pile_cells = g.ncell();
   const real *x = p.x, *y = p.y, *z = p.z;
   const index_t* id = p.id;
+  const index_t* pile = g.piles > 1 ? p.pile : nullptr;
   index_t *key = c.key, *count = c.count, *start = c.start, *sorted = c.sorted;
   const real ox = g.ox, oy = g.oy, oz = g.oz, inv = g.inv_size;
   const index_t nx = g.nx, ny = g.ny, nz = g.nz;
@@ -80,7 +84,7 @@ void bin_particles(const ParticleView& p, const CellGrid& g, const CellView& c, 
     const index_t cx = clamp_cell((x[i] - ox) * inv, nx);
     const index_t cy = clamp_cell((y[i] - oy) * inv, ny);
     const index_t cz = clamp_cell((z[i] - oz) * inv, nz);
-    const index_t k = (cz * ny + cy) * nx + cx;
+    const index_t k = (pile ? pile[i] * pile_cells : 0) + (cz * ny + cy) * nx + cx;
     key[i] = k;
 #pragma omp atomic update
     count[k] += 1;
@@ -138,13 +142,14 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
   real *nxx = fresh.xi_x, *nxy = fresh.xi_y, *nxz = fresh.xi_z;
   const index_t *ocnt = old.count, *opid = old.partner_id;
   const real *oxx = old.xi_x, *oxy = old.xi_y, *oxz = old.xi_z;
-  const index_t nx = g.nx, ny = g.ny, nz = g.nz;
+  const index_t nx = g.nx, ny = g.ny, nz = g.nz, pile_cells = g.ncell();
   index_t most = 0;
 
   TAPDEM_PARALLEL_FOR_MAX(on_device, most)
   for (index_t i = 0; i < n; ++i) {
     const real xi = x[i], yi = y[i], zi = z[i], ri = rad[i];
-    const index_t k = key[i];
+    const index_t base = key[i] / pile_cells * pile_cells;  // first cell of this grain's pile
+    const index_t k = key[i] - base;
     const index_t cx = k % nx, cy = (k / nx) % ny, cz = k / (nx * ny);
     index_t m = 0;
     const index_t row = i * stride;
@@ -157,7 +162,7 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
         for (index_t dx = -1; dx <= 1; ++dx) {
           const index_t xx = cx + dx;
           if (xx < 0 || xx >= nx) continue;
-          const index_t cell = (zz * ny + yy) * nx + xx;
+          const index_t cell = base + (zz * ny + yy) * nx + xx;
           for (index_t a = start[cell]; a < start[cell + 1]; ++a) {
             const index_t j = sorted[a];
             if (j == i) continue;

@@ -12,7 +12,9 @@ struct CellGrid {
   real ox = 0, oy = 0, oz = 0;  // origin
   real inv_size = 0;            // 1 / cell edge
   index_t nx = 1, ny = 1, nz = 1;
+  index_t piles = 1;  // a batched ensemble bins each pile into its own copy of the grid
   index_t ncell() const { return nx * ny * nz; }
+  index_t total_cells() const { return piles * ncell(); }
 };
 
 // Scratch of the cell sort, allocated once by the host for at most `max_cells` cells.
@@ -27,8 +29,10 @@ struct CellView {
 // Exact min/max of the positions (order-independent, so deterministic): lo[3], hi[3].
 void bounding_box(const ParticleView& p, real lo[3], real hi[3], bool on_device);
 
-// Grid with cells no smaller than `cutoff` covering [lo, hi], using at most max_cells cells.
-CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_cells);
+// Grid with cells no smaller than `cutoff` covering [lo, hi], using at most max_cells cells in all
+// (`piles` copies, one per pile of a batched ensemble, so piles never see each other).
+CellGrid make_grid(const real lo[3], const real hi[3], real cutoff, index_t max_cells,
+                   index_t piles = 1);
 
 // Count -> exclusive scan -> fill -> order each cell by grain id.
 void bin_particles(const ParticleView& p, const CellGrid& g, const CellView& c, bool on_device);

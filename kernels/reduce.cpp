@@ -6,18 +6,23 @@
 
 namespace tapdem {
 
-void label_energies(const ParticleView& p, const index_t* label, index_t n_labels, real g,
-                    real z_ref, double* partial, double* out, bool on_device) {
+void label_energies(const ParticleView& p, const index_t* order, index_t piles, index_t pile_lo,
+                    index_t pile_hi, const index_t* label, index_t n_labels, real g, real z_ref,
+                    double* partial, double* out, bool on_device) {
   (void)on_device;
-  const index_t n = p.n, nch = reduce_chunks(n), width = n_labels * kNumEnergyFields;
+  const index_t n = p.n, per = n / piles, cpp = reduce_chunks(per);
+  const index_t c0 = pile_lo * cpp, nch = (pile_hi - pile_lo) * cpp;
+  const index_t width = n_labels * kNumEnergyFields;
   const real *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz, *wx = p.wx, *wy = p.wy, *wz = p.wz;
   const real *im = p.inv_mass, *ii = p.inv_inertia;
   TAPDEM_PARALLEL_FOR(on_device)
-  for (index_t c = 0; c < nch; ++c) {
-    double* acc = partial + c * width;
+  for (index_t cc = 0; cc < nch; ++cc) {
+    double* acc = partial + cc * width;
     for (index_t k = 0; k < width; ++k) acc[k] = 0;
-    const index_t b = c * kReduceChunk, e = b + kReduceChunk < n ? b + kReduceChunk : n;
-    for (index_t i = b; i < e; ++i) {
+    const index_t c = c0 + cc, q = c / cpp, first = q * per, b = first + (c % cpp) * kReduceChunk;
+    const index_t e = b + kReduceChunk < first + per ? b + kReduceChunk : first + per;
+    for (index_t k = b; k < e; ++k) {
+      const index_t i = order[k];
       const index_t l = label[i];
       if (l < 0 || l >= n_labels) continue;
       const double m = 1.0 / im[i], inertia = 1.0 / ii[i];
@@ -28,45 +33,58 @@ void label_energies(const ParticleView& p, const index_t* label, index_t n_label
       a[kCount] += 1.0;
     }
   }
+  const index_t all = (pile_hi - pile_lo) * width;
 #if TAPDEM_OFFLOAD
-#pragma omp target if(target: on_device) map(from: out[0:width])
+#pragma omp target if(target: on_device) map(from: out[0:all])
 #endif
   {
-    for (index_t k = 0; k < width; ++k) out[k] = 0;
-    for (index_t c = 0; c < nch; ++c)
-      for (index_t k = 0; k < width; ++k) out[k] += partial[c * width + k];
+    for (index_t k = 0; k < all; ++k) out[k] = 0;
+    for (index_t cc = 0; cc < nch; ++cc) {
+      double* o = out + (cc / cpp) * width;
+      for (index_t k = 0; k < width; ++k) o[k] += partial[cc * width + k];
+    }
   }
 }
 
-void kinetic_energy(const ParticleView& p, double* partial, double& ke_trans, double& ke_rot,
-                    bool on_device) {
+void kinetic_energy(const ParticleView& p, const index_t* order, index_t piles, double* partial,
+                    double* trans, double* rot, bool on_device) {
   (void)on_device;
-  const index_t n = p.n, nch = reduce_chunks(n);
+  const index_t n = p.n, per = n / piles, cpp = reduce_chunks(per), nch = piles * cpp;
   const real *vx = p.vx, *vy = p.vy, *vz = p.vz, *wx = p.wx, *wy = p.wy, *wz = p.wz;
   const real *im = p.inv_mass, *ii = p.inv_inertia;
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t c = 0; c < nch; ++c) {
     double kt = 0, kr = 0;
-    const index_t b = c * kReduceChunk, e = b + kReduceChunk < n ? b + kReduceChunk : n;
-    for (index_t i = b; i < e; ++i) {
+    const index_t q = c / cpp, first = q * per, b = first + (c % cpp) * kReduceChunk;
+    const index_t e = b + kReduceChunk < first + per ? b + kReduceChunk : first + per;
+    for (index_t k = b; k < e; ++k) {
+      const index_t i = order[k];
       kt += (double(vx[i]) * vx[i] + double(vy[i]) * vy[i] + double(vz[i]) * vz[i]) / im[i];
       kr += (double(wx[i]) * wx[i] + double(wy[i]) * wy[i] + double(wz[i]) * wz[i]) / ii[i];
     }
     partial[2 * c] = 0.5 * kt;
     partial[2 * c + 1] = 0.5 * kr;
   }
-  double st = 0, sr = 0;
 #if TAPDEM_OFFLOAD
-#pragma omp target if(target: on_device) map(tofrom: st, sr)
+#pragma omp target if(target: on_device) map(from: trans[0:piles], rot[0:piles])
 #endif
   {
-    for (index_t c = 0; c < nch; ++c) {
-      st += partial[2 * c];
-      sr += partial[2 * c + 1];
+    for (index_t q = 0; q < piles; ++q) {
+      double st = 0, sr = 0;
+      for (index_t c = q * cpp; c < (q + 1) * cpp; ++c) {
+        st += partial[2 * c];
+        sr += partial[2 * c + 1];
+      }
+      trans[q] = st;
+      rot[q] = sr;
     }
   }
-  ke_trans = st;
-  ke_rot = sr;
+}
+
+void invert_ids(const index_t* id, index_t n, index_t* order, bool on_device) {
+  (void)on_device;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t i = 0; i < n; ++i) order[id[i]] = i;
 }
 
 Health check_health(const ParticleView& p, bool on_device) {
@@ -145,12 +163,16 @@ real max_overlap_ratio(const ParticleView& p, const NeighborView& nl, const Cont
   const index_t n = p.n, stride = nl.stride;
   const real *x = p.x, *y = p.y, *z = p.z, *rad = p.radius;
   const index_t *cnt = nl.count, *idx = nl.index;
-  const real R = box.radius, zf = box.z_floor, zl = box.z_lid;
+  const real R = box.radius;
   const bool side = box.has_side, lid = box.has_lid;
+  const ContainerState bx = box;
+  const index_t* pile = bx.piles > 1 ? p.pile : nullptr;
   real most = std::numeric_limits<real>::lowest();
   TAPDEM_PARALLEL_FOR_MAX(on_device, most)
   for (index_t i = 0; i < n; ++i) {
-    const real ratio = grain_overlap(i, x, y, z, rad, cnt, idx, stride, R, zf, zl, side, lid);
+    const index_t q = pile ? pile[i] : 0;
+    const real ratio =
+        grain_overlap(i, x, y, z, rad, cnt, idx, stride, R, bx.z_floor[q], bx.z_lid[q], side, lid);
     if (ratio > most) most = ratio;
   }
   index_t who = n;
@@ -160,7 +182,10 @@ real max_overlap_ratio(const ParticleView& p, const NeighborView& nl, const Cont
 #pragma omp parallel for schedule(static) reduction(min: who) if(::tapdem::g_host_parallel)
 #endif
   for (index_t i = 0; i < n; ++i) {
-    if (grain_overlap(i, x, y, z, rad, cnt, idx, stride, R, zf, zl, side, lid) == most && i < who)
+    const index_t q = pile ? pile[i] : 0;
+    if (grain_overlap(i, x, y, z, rad, cnt, idx, stride, R, bx.z_floor[q], bx.z_lid[q], side, lid) ==
+            most &&
+        i < who)
       who = i;
   }
   worst = who < n ? who : -1;

@@ -17,6 +17,7 @@ struct ParticleView {
   index_t *id = nullptr;                            // stable id, survives reordering
   real *x0 = nullptr, *y0 = nullptr, *z0 = nullptr;  // positions at the last neighbor build
   real *max_overlap = nullptr;                      // largest overlap / radius this grain feels now
+  index_t *pile = nullptr;                          // batched ensembles: which pile (container) a grain is in
 };
 
 // Full Verlet list with contact history, `stride` slots per grain. The slot order is by partner id,
@@ -45,14 +46,18 @@ struct TallyView {
   double *power_contact = nullptr, *power_wall = nullptr;  // last step's powers (trapezoid rule)
 };
 
-// Rigid container: flat floor and cylindrical side wall (axis x = y = 0) moving together in z.
+// Rigid containers: flat floor and cylindrical side wall (axis x = y = 0) moving together in z.
+// A batched ensemble holds up to kMaxPiles independent piles, each in its own container with its own
+// tap phase; the per-pile state travels by value with each kernel launch (no device buffer to update).
+inline constexpr int kMaxPiles = 32;
 struct ContainerState {
-  real radius = 0;      // inner radius of the side wall
-  real z_floor = 0;     // current floor height
-  real vz = 0;          // current container velocity
-  real z_lid = 0;       // lid height (only when has_lid)
+  real radius = 0;      // inner radius of the side wall (the same for every pile)
   bool has_side = true;
   bool has_lid = false;
+  int piles = 1;
+  real z_floor[kMaxPiles] = {};  // current floor height of each pile's container
+  real vz[kMaxPiles] = {};       // current container velocity
+  real z_lid[kMaxPiles] = {};    // lid height (only when has_lid)
 };
 
 }  // namespace tapdem

@@ -262,10 +262,13 @@ ResultsFile ResultsFile::open_for_resume(const std::string& run_dir, std::int64_
   r.n_layers_ = read_layer_count(f, r.path_);
 
   h5::Group taps = h5::open_group(f, "taps");
-  std::int64_t last_tap = -1;
+  // Frames and traces of taps without a committed row go; a batched run commits rows out of
+  // tap order, so this is the set of committed taps, not the last one.
+  std::set<std::int64_t> committed_taps;
   if (completed_taps > 0) {
     h5::Dataset tap = h5::open_dataset(taps.get(), "tap");
-    last_tap = h5::read_array<std::int64_t>(tap.get(), completed_taps).back();
+    const auto t = h5::read_array<std::int64_t>(tap.get(), completed_taps);
+    committed_taps.insert(t.begin(), t.end());
   }
   // Shrink the committed count first: should this be killed half-way, every dataset still holds
   // at least `completed_taps` rows and the file stays consistent.
@@ -297,7 +300,7 @@ ResultsFile ResultsFile::open_for_resume(const std::string& run_dir, std::int64_
     }
     h5::Group g = h5::open_group(f, gname);
     for (const std::int64_t t : members)
-      if (t > last_tap) h5::remove_link(g.get(), tap_name(t));
+      if (!committed_taps.count(t)) h5::remove_link(g.get(), tap_name(t));
   }
   h5::flush(f);
   r.completed_ = completed_taps;

@@ -7,6 +7,7 @@
 
 #include <chrono>
 #include <functional>
+#include <limits>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -143,6 +144,79 @@ SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool 
 
 namespace {
 
+// The results file of a run: layer bounds, overrides and how it is run.
+ResultsFile create_results_file(const Scene& scene, const RunOptions& opt, const std::string& dir) {
+  std::vector<double> lo, hi;
+  for (int k = 0; k < scene.layers; ++k) {
+    const double h = (scene.layer_z_max - scene.layer_z_min) / scene.layers;
+    lo.push_back(scene.layer_z_min + k * h);
+    hi.push_back(k + 1 == scene.layers ? scene.layer_z_max : scene.layer_z_min + (k + 1) * h);
+  }
+  std::map<std::string, std::string> attrs;
+  std::string ov;
+  for (const auto& o : scene.overrides) ov += (ov.empty() ? "" : "\n") + o;
+  attrs["overrides"] = ov;
+  attrs["realization_option"] = std::to_string(opt.realization);
+  attrs["threads"] = std::to_string(omp_get_max_threads());
+  attrs["batch"] = std::to_string(std::max(1, opt.batch));
+  return ResultsFile::create(dir, effective_scene_toml(scene), lo, hi, attrs);
+}
+
+// Pours needed before each tap of the schedule: the initial one plus one per later leg that
+// starts fresh.
+std::vector<int> pours_needed(const Scene& scene, const std::vector<TapSpec>& schedule) {
+  std::vector<int> out;
+  int p = 1;
+  for (std::size_t j = 0; j < schedule.size(); ++j) {
+    if (j > 0 && schedule[j].leg != schedule[j - 1].leg && scene.protocol[schedule[j].leg].fresh) ++p;
+    out.push_back(p);
+  }
+  return out;
+}
+
+// An engine of the right shape for a realization (its grain sizes), to restore a snapshot into.
+GrainSet placeholder_grains(const Scene& scene, int realization) {
+  const auto d = draw_diameters(scene, derive_seed(scene.seed, static_cast<std::uint64_t>(realization)));
+  return lattice_column(d, 0.5 * scene.container_diameter, 0.0, max_diameter(scene) * 1.01, 1);
+}
+
+TapRecord tap_record(int realization, const TapSpec& spec, std::int64_t tap, const SettleResult& s) {
+  TapRecord rec;
+  rec.realization = realization;
+  rec.leg = spec.leg;
+  rec.step = spec.step;
+  rec.tap = tap;
+  rec.amplitude = spec.amplitude;
+  rec.gamma = spec.gamma;
+  rec.steps = s.steps;
+  rec.settle_time = s.time;
+  rec.ke_final = s.ke_trans + s.ke_rot;
+  rec.settled = s.settled;
+  return rec;
+}
+
+FrameData frame_data(const Scene& scene, const analysis::Frame& f, double time) {
+  FrameData d;
+  d.x = f.x; d.y = f.y; d.z = f.z; d.radius = f.radius; d.id = f.id;
+  d.vx = f.vx; d.vy = f.vy; d.vz = f.vz;
+  d.container_radius = f.container_radius;
+  d.floor_z = f.floor_z;
+  d.time = time;
+  if (scene.layers > 0) {
+    const auto lab = analysis::layer_labels(f, layer_spec(scene), f.container_radius);
+    d.layer.assign(lab.begin(), lab.end());
+  } else {
+    d.layer.assign(f.size(), -1);
+  }
+  return d;
+}
+
+std::string unsettled_warning(std::int64_t tap, const TapSpec& spec, const Scene& scene, const SettleResult& s) {
+  return "tapdem: warning: tap " + std::to_string(tap) + " (Gamma " + format_value(spec.gamma) +
+         ") reached settle.max_time = " + format_value(scene.settle.max_time) +
+         " s before the pile was static (translational KE " + format_value(s.ke_trans) + " J)";
+}
+
 class Runner {
  public:
   Runner(Scene scene, RunOptions opt, std::string dir)
@@ -154,28 +228,11 @@ class Runner {
     first_r_ = opt_.realization >= 0 ? opt_.realization : 0;
     last_r_ = opt_.realization >= 0 ? opt_.realization : scene_.realizations - 1;
     for (const auto& a : analyzers_) sampling_ = sampling_ || a->sample_interval() > 0;
-    // Pours needed before each tap: the initial one plus one per later leg that starts fresh.
-    int p = 1;
-    for (std::size_t j = 0; j < schedule_.size(); ++j) {
-      if (j > 0 && schedule_[j].leg != schedule_[j - 1].leg && scene_.protocol[schedule_[j].leg].fresh) ++p;
-      pours_needed_.push_back(p);
-    }
+    pours_needed_ = pours_needed(scene_, schedule_);
   }
 
   void create_results() {
-    std::vector<double> lo, hi;
-    for (int k = 0; k < scene_.layers; ++k) {
-      const double h = (scene_.layer_z_max - scene_.layer_z_min) / scene_.layers;
-      lo.push_back(scene_.layer_z_min + k * h);
-      hi.push_back(k + 1 == scene_.layers ? scene_.layer_z_max : scene_.layer_z_min + (k + 1) * h);
-    }
-    std::map<std::string, std::string> attrs;
-    std::string ov;
-    for (const auto& o : scene_.overrides) ov += (ov.empty() ? "" : "\n") + o;
-    attrs["overrides"] = ov;
-    attrs["realization_option"] = std::to_string(opt_.realization);
-    attrs["threads"] = std::to_string(omp_get_max_threads());
-    results_.emplace(ResultsFile::create(dir_, effective_scene_toml(scene_), lo, hi, attrs));
+    results_.emplace(create_results_file(scene_, opt_, dir_));
     r_ = first_r_;
     index_ = 0;
     pours_ = 0;
@@ -197,7 +254,7 @@ class Runner {
     results_.emplace(ResultsFile::open_for_resume(dir_, c.completed_taps));
     for (const auto& w : results_->warnings()) progress_.note("tapdem: warning: " + w);
     // An engine of the right shape (same grains, same kernel instance), then its exact state.
-    sys_ = std::make_unique<System>(engine_config(scene_), placeholder_grains());
+    sys_ = std::make_unique<System>(engine_config(scene_), placeholder_grains(scene_, r_));
     sys_->restore(c.engine);
     resumed_from_ = (r_ - first_r_) * static_cast<std::int64_t>(schedule_.size()) + index_;
     progress_.note("tapdem: resuming " + dir_ + " at realization " + std::to_string(r_) + ", tap " +
@@ -230,11 +287,6 @@ class Runner {
   }
 
  private:
-  GrainSet placeholder_grains() const {
-    const auto d = draw_diameters(scene_, derive_seed(scene_.seed, static_cast<std::uint64_t>(r_)));
-    return lattice_column(d, 0.5 * scene_.container_diameter, 0.0, max_diameter(scene_) * 1.01, 1);
-  }
-
   void pour() {
     const std::uint64_t seed = derive_seed(scene_.seed, static_cast<std::uint64_t>(r_),
                                            static_cast<std::uint64_t>(pours_));
@@ -276,27 +328,14 @@ class Runner {
     }
     sys.start_tap(spec.amplitude, scene_.omega);
     const SettleResult s = settle(scene_.settle, true);
-    if (!s.settled)
-      progress_.note("tapdem: warning: tap " + std::to_string(tap) + " (Gamma " + format_value(spec.gamma) +
-                     ") reached settle.max_time = " + format_value(scene_.settle.max_time) +
-                     " s before the pile was static (translational KE " + format_value(s.ke_trans) + " J)");
-    TapRecord rec;
-    rec.realization = r_;
-    rec.leg = spec.leg;
-    rec.step = spec.step;
-    rec.tap = tap;
-    rec.amplitude = spec.amplitude;
-    rec.gamma = spec.gamma;
-    rec.steps = s.steps;
-    rec.settle_time = s.time;
-    rec.ke_final = s.ke_trans + s.ke_rot;
-    rec.settled = s.settled;
+    if (!s.settled) progress_.note(unsettled_warning(tap, spec, scene_, s));
+    TapRecord rec = tap_record(r_, spec, tap, s);
     const bool last = index_ + 1 == static_cast<std::int64_t>(schedule_.size());
     const bool keep_frame = (scene_.frames_every > 0 && index_ % scene_.frames_every == 0) || (last && scene_.frames_last);
     if (!analyzers_.empty() || keep_frame) {
       settled_ = make_frame(sys);
       for (const auto& a : analyzers_) a->after_tap(ctx, *settled_, rec, *results_);
-      if (keep_frame) write_frame(tap, *settled_);
+      if (keep_frame) results_->write_frame(tap, frame_data(scene_, *settled_, sys.time()));
     }
     last_phi_ = rec.phi_pile;
     results_->append_tap(rec);
@@ -304,22 +343,6 @@ class Runner {
     const bool due = scene_.checkpoint_every > 0 && (index_ % scene_.checkpoint_every == 0 || last);
     if (due) checkpoint();
     --index_;
-  }
-
-  void write_frame(std::int64_t tap, const analysis::Frame& f) {
-    FrameData d;
-    d.x = f.x; d.y = f.y; d.z = f.z; d.radius = f.radius; d.id = f.id;
-    d.vx = f.vx; d.vy = f.vy; d.vz = f.vz;
-    d.container_radius = f.container_radius;
-    d.floor_z = f.floor_z;
-    d.time = sys_->time();
-    if (scene_.layers > 0) {
-      const auto lab = analysis::layer_labels(f, layer_spec(scene_), f.container_radius);
-      d.layer.assign(lab.begin(), lab.end());
-    } else {
-      d.layer.assign(f.size(), -1);
-    }
-    results_->write_frame(tap, d);
   }
 
   void checkpoint() {
@@ -346,6 +369,288 @@ class Runner {
   int first_r_ = 0, last_r_ = 0, r_ = 0, pours_ = 0;
   std::int64_t index_ = 0, particle_steps_ = 0, resumed_from_ = 0;
   double last_phi_ = NAN;
+};
+
+// Realizations in groups of opt.batch, each group stepped as one batched engine. Every pile keeps
+// its own protocol position, settling state and analyzers, and runs exactly the steps it would run
+// alone (System guarantees the trajectory; this class mirrors settle_pile per pile). Checkpoints
+// hold each pile's state at its own last tap boundary, so a resume repeats no tap and loses none.
+class BatchRunner {
+ public:
+  BatchRunner(Scene scene, RunOptions opt, std::string dir)
+      : scene_(std::move(scene)), opt_(std::move(opt)), dir_(std::move(dir)),
+        schedule_(build_schedule(scene_)), progress_(opt_.progress) {
+    if (opt_.batch < 1 || opt_.batch > kMaxPiles)
+      throw InputError("--batch = " + std::to_string(opt_.batch) + ": must be between 1 and " +
+                       std::to_string(kMaxPiles) + " realizations per batch");
+    if (opt_.realization >= 0)
+      throw InputError("--batch = " + std::to_string(opt_.batch) + " with --realization = " +
+                       std::to_string(opt_.realization) + ": a batch runs several realizations; drop one of the two");
+    pours_needed_ = pours_needed(scene_, schedule_);
+  }
+
+  void create_results() {
+    results_.emplace(create_results_file(scene_, opt_, dir_));
+    group_first_ = 0;
+  }
+
+  void resume_from_checkpoint() {
+    std::string warning;
+    Checkpoint c = read_latest_checkpoint(dir_, &warning);
+    if (!warning.empty()) progress_.note("tapdem: warning: " + warning);
+    auto get = [&](const char* k) -> const std::vector<std::int64_t>& {
+      auto it = c.ints.find(k);
+      if (it == c.ints.end()) throw IoError("checkpoint in " + dir_ + ": missing '" + std::string(k) + "'");
+      return it->second;
+    };
+    const auto& g = get("batch_group");
+    if (g.size() != 2) throw IoError("checkpoint in " + dir_ + ": 'batch_group' is malformed");
+    group_first_ = static_cast<int>(g[0]);
+    const auto &pr = get("pile_realization"), &pi = get("pile_next_index"), &pp = get("pile_pours");
+    const std::size_t n = static_cast<std::size_t>(g[1]);
+    if (pr.size() != n || pi.size() != n || pp.size() != n)
+      throw IoError("checkpoint in " + dir_ + ": pile tables do not match the group size");
+    results_.emplace(ResultsFile::open_for_resume(dir_, c.completed_taps));
+    for (const auto& w : results_->warnings()) progress_.note("tapdem: warning: " + w);
+    std::vector<std::unique_ptr<System>> solos;
+    piles_.clear();
+    for (std::size_t q = 0; q < n; ++q) {
+      Pile p;
+      p.r = static_cast<int>(pr[q]);
+      p.index = pi[q];
+      p.pours = static_cast<int>(pp[q]);
+      p.analyzers = make_analyzers(scene_);
+      System::Snapshot snap;
+      const std::string pre = "p" + std::to_string(q) + ".";
+      for (const auto& [k, v] : c.engine.reals)
+        if (k.rfind(pre, 0) == 0) snap.reals[k.substr(pre.size())] = v;
+      for (const auto& [k, v] : c.engine.ints)
+        if (k.rfind(pre, 0) == 0) snap.ints[k.substr(pre.size())] = v;
+      auto sys = std::make_unique<System>(engine_config(scene_), placeholder_grains(scene_, p.r));
+      sys->restore(snap);
+      p.boundary = std::move(snap);
+      piles_.push_back(std::move(p));
+      solos.push_back(std::move(sys));
+    }
+    form_batch(solos);
+    resumed_ = true;
+    resumed_from_ = c.completed_taps;
+    done_rows_ = c.completed_taps;
+    progress_.note("tapdem: resuming " + dir_ + " (batched, realizations " + std::to_string(pr.front()) + "-" +
+                   std::to_string(pr.back()) + ", " + std::to_string(c.completed_taps) + " taps done)");
+  }
+
+  int run() {
+    t0_ = Clock::now();
+    const int last = scene_.realizations - 1;
+    for (; group_first_ <= last; group_first_ += opt_.batch) {
+      if (!resumed_) start_group(group_first_, std::min(last, group_first_ + opt_.batch - 1));
+      resumed_ = false;
+      run_group();
+      sys_.reset();
+    }
+    progress_.done();
+    return kExitOk;
+  }
+
+ private:
+  struct Pile {
+    int r = 0, pours = 0;
+    std::int64_t index = 0;  // next tap of the schedule
+    bool in_tap = false, finished = false;
+    int below = 0;
+    SettleResult s;
+    std::vector<std::unique_ptr<Analyzer>> analyzers;
+    std::optional<analysis::Frame> settled;
+    System::Snapshot boundary;  // this pile alone at its last tap boundary
+  };
+
+  std::int64_t total_taps() const {
+    return static_cast<std::int64_t>(schedule_.size()) * scene_.realizations;
+  }
+
+  std::unique_ptr<System> pour(Pile& p) {
+    const std::uint64_t seed = derive_seed(scene_.seed, static_cast<std::uint64_t>(p.r),
+                                           static_cast<std::uint64_t>(p.pours));
+    SettleResult s;
+    auto sys = pour_pile(scene_, seed, &s);
+    particle_steps_ += s.steps * sys->size();
+    ++p.pours;
+    p.settled.reset();
+    if (!s.settled)
+      progress_.note("tapdem: warning: realization " + std::to_string(p.r) + ": the pour did not settle within " +
+                     format_value(scene_.pour_settle.max_time) + " s (translational KE " + format_value(s.ke_trans) + " J)");
+    p.boundary = sys->snapshot();
+    return sys;
+  }
+
+  void start_group(int first, int last) {
+    piles_.clear();
+    std::vector<std::unique_ptr<System>> solos;
+    for (int r = first; r <= last; ++r) {
+      Pile p;
+      p.r = r;
+      p.analyzers = make_analyzers(scene_);
+      solos.push_back(pour(p));
+      piles_.push_back(std::move(p));
+    }
+    form_batch(solos);
+    checkpoint();
+  }
+
+  void form_batch(std::vector<std::unique_ptr<System>>& solos) {
+    std::vector<System*> raw;
+    for (auto& s : solos) raw.push_back(s.get());
+    sys_ = System::batch(raw);
+    const double dt = sys_->dt();
+    check_steps_ = std::max<std::int64_t>(1, std::llround(scene_.settle.check_interval / dt));
+    interval_ = 0;
+    for (const auto& a : piles_[0].analyzers)
+      if (a->sample_interval() > 0) interval_ = interval_ > 0 ? std::min(interval_, a->sample_interval()) : a->sample_interval();
+    sample_steps_ = interval_ > 0 ? std::max<std::int64_t>(1, std::llround(interval_ / dt)) : 0;
+    threshold_ = settle_threshold_total(scene_, scene_.settle);
+  }
+
+  TapContext context(int q) const {
+    const Pile& p = piles_[static_cast<std::size_t>(q)];
+    const TapSpec& spec = schedule_[static_cast<std::size_t>(p.index)];
+    const std::int64_t tap = static_cast<std::int64_t>(p.r) * static_cast<std::int64_t>(schedule_.size()) + p.index;
+    return TapContext{scene_, spec, tap, p.index, p.r, q};
+  }
+
+  void sample(int q) {
+    for (const auto& a : piles_[static_cast<std::size_t>(q)].analyzers)
+      if (a->sample_interval() > 0) a->sample(sys_->tap_time(q), *sys_);
+  }
+
+  // A pile between taps: a fresh pour if its next leg needs one, then the next tap's launch.
+  void launch(int q) {
+    Pile& p = piles_[static_cast<std::size_t>(q)];
+    if (p.pours < pours_needed_[static_cast<std::size_t>(p.index)]) {
+      std::vector<std::unique_ptr<System>> solos;
+      for (int k = 0; k < static_cast<int>(piles_.size()); ++k)
+        solos.push_back(k == q ? pour(p) : sys_->extract(k));
+      form_batch(solos);
+      checkpoint();
+    }
+    const TapContext ctx = context(q);
+    if (!p.analyzers.empty()) {
+      if (!p.settled) p.settled = make_frame(*sys_, q);
+      for (const auto& a : p.analyzers) a->before_tap(ctx, *p.settled, *sys_);
+      p.settled.reset();
+    }
+    sys_->start_tap(q, ctx.spec.amplitude, scene_.omega);
+    p.in_tap = true;
+    p.below = 0;
+    p.s = SettleResult{};
+    if (sample_steps_ > 0) sample(q);
+  }
+
+  // settle_pile's test for one pile, at its own step count n.
+  bool settled_now(int q, std::int64_t n) {
+    Pile& p = piles_[static_cast<std::size_t>(q)];
+    if (sample_steps_ > 0 && n % sample_steps_ == 0) sample(q);
+    if (n % check_steps_ != 0) return false;
+    if (sys_->tap_finished(q)) {
+      sys_->kinetic_energy(q, p.s.ke_trans, p.s.ke_rot);
+      p.below = p.s.ke_trans <= threshold_ ? p.below + 1 : 0;
+      if (p.below >= scene_.settle.consecutive) {
+        p.s.settled = true;
+        return true;
+      }
+    }
+    return sys_->tap_time(q) >= scene_.settle.max_time;
+  }
+
+  void finish_tap(int q) {
+    Pile& p = piles_[static_cast<std::size_t>(q)];
+    p.in_tap = false;
+    p.s.time = sys_->tap_time(q);
+    p.s.steps = sys_->motion(q).steps;
+    particle_steps_ += p.s.steps * sys_->pile_size();
+    const TapContext ctx = context(q);
+    if (!p.s.settled) progress_.note(unsettled_warning(ctx.tap, ctx.spec, scene_, p.s));
+    TapRecord rec = tap_record(p.r, ctx.spec, ctx.tap, p.s);
+    const bool last = p.index + 1 == static_cast<std::int64_t>(schedule_.size());
+    const bool keep_frame = (scene_.frames_every > 0 && p.index % scene_.frames_every == 0) || (last && scene_.frames_last);
+    if (!p.analyzers.empty() || keep_frame) {
+      p.settled = make_frame(*sys_, q);
+      for (const auto& a : p.analyzers) a->after_tap(ctx, *p.settled, rec, *results_);
+      if (keep_frame) results_->write_frame(ctx.tap, frame_data(scene_, *p.settled, sys_->time()));
+    }
+    results_->append_tap(rec);
+    ++done_rows_;
+    ++p.index;
+    p.finished = last;
+    p.boundary = sys_->extract(q)->snapshot();
+    const bool due = scene_.checkpoint_every > 0 && (p.index % scene_.checkpoint_every == 0 || last);
+    if (due) checkpoint();
+    const double wall = std::chrono::duration<double>(Clock::now() - t0_).count();
+    progress_.tap(done_rows_, total_taps(), scene_.protocol[ctx.spec.leg].name, ctx.spec.gamma, rec.phi_pile,
+                  static_cast<double>(particle_steps_) / std::max(wall, 1e-9),
+                  wall / static_cast<double>(std::max<std::int64_t>(1, done_rows_ - resumed_from_)) *
+                      static_cast<double>(total_taps() - done_rows_));
+  }
+
+  void run_group() {
+    const int n = static_cast<int>(piles_.size());
+    for (;;) {
+      bool any = false;
+      for (int q = 0; q < n; ++q) {
+        Pile& p = piles_[static_cast<std::size_t>(q)];
+        if (!p.finished && !p.in_tap) launch(q);
+        any = any || !p.finished;
+      }
+      if (!any) return;
+      // Up to the next check or sample of any pile: each pile's events fall on its own step count.
+      std::int64_t k = std::numeric_limits<std::int64_t>::max();
+      for (int q = 0; q < n; ++q) {
+        if (!piles_[static_cast<std::size_t>(q)].in_tap) continue;
+        const std::int64_t m = sys_->motion(q).steps;
+        k = std::min(k, check_steps_ - m % check_steps_);
+        if (sample_steps_ > 0) k = std::min(k, sample_steps_ - m % sample_steps_);
+      }
+      sys_->run(k);
+      for (int q = 0; q < n; ++q)
+        if (piles_[static_cast<std::size_t>(q)].in_tap && settled_now(q, sys_->motion(q).steps)) finish_tap(q);
+    }
+  }
+
+  void checkpoint() {
+    Checkpoint c;
+    std::vector<std::int64_t> pr, pi, pp;
+    for (std::size_t q = 0; q < piles_.size(); ++q) {
+      const Pile& p = piles_[q];
+      const std::string pre = "p" + std::to_string(q) + ".";
+      for (const auto& [k, v] : p.boundary.reals) c.engine.reals[pre + k] = v;
+      for (const auto& [k, v] : p.boundary.ints) c.engine.ints[pre + k] = v;
+      pr.push_back(p.r);
+      pi.push_back(p.index);
+      pp.push_back(p.pours);
+    }
+    c.ints["batch_group"] = {group_first_, static_cast<std::int64_t>(piles_.size())};
+    c.ints["pile_realization"] = pr;
+    c.ints["pile_next_index"] = pi;
+    c.ints["pile_pours"] = pp;
+    c.completed_taps = results_->completed_taps();
+    write_checkpoint(dir_, c);
+  }
+
+  using Clock = std::chrono::steady_clock;
+  Scene scene_;
+  RunOptions opt_;
+  std::string dir_;
+  std::vector<TapSpec> schedule_;
+  std::vector<int> pours_needed_;
+  Progress progress_;
+  std::unique_ptr<System> sys_;
+  std::vector<Pile> piles_;
+  std::optional<ResultsFile> results_;
+  int group_first_ = 0;
+  bool resumed_ = false;
+  std::int64_t check_steps_ = 1, sample_steps_ = 0, particle_steps_ = 0, done_rows_ = 0, resumed_from_ = 0;
+  double interval_ = 0, threshold_ = 0;
+  Clock::time_point t0_{};
 };
 
 void prepare_run_dir(const std::string& dir, bool overwrite) {
@@ -384,6 +689,13 @@ void apply_threads(int threads) {
 
 int run_scene(const Scene& scene, const RunOptions& opt) {
   apply_threads(opt.threads);
+  if (opt.batch > 1) {
+    BatchRunner runner(scene, opt, opt.out_dir);  // validates options before anything is written
+    prepare_run_dir(opt.out_dir, opt.overwrite);
+    write_text_atomically(opt.out_dir + "/scene.toml", effective_scene_toml(scene));
+    runner.create_results();
+    return runner.run();
+  }
   Runner runner(scene, opt, opt.out_dir);  // validates options before anything is written
   prepare_run_dir(opt.out_dir, opt.overwrite);
   write_text_atomically(opt.out_dir + "/scene.toml", effective_scene_toml(scene));
@@ -396,16 +708,23 @@ int resume_run(const std::string& dir, const RunOptions& opt) {
   const std::string path = ResultsFile::file_path(dir);
   std::error_code ec;
   if (!fs::exists(path, ec)) throw InputError("RUNDIR = " + dir + ": holds no results.h5 to resume");
-  std::string text, realization;
+  std::string text, realization, batch;
   {
     h5::File f = h5::open_file(path, false);
     text = h5::read_attr_string(f.get(), "scene");
     if (h5::has_attr(f.get(), "realization_option")) realization = h5::read_attr_string(f.get(), "realization_option");
+    if (h5::has_attr(f.get(), "batch")) batch = h5::read_attr_string(f.get(), "batch");
   }
   Scene scene = parse_scene(text, path + ":/scene", {});
   RunOptions o = opt;
   o.out_dir = dir;
   o.realization = realization.empty() ? -1 : std::stoi(realization);
+  o.batch = batch.empty() ? 1 : std::stoi(batch);
+  if (o.batch > 1) {
+    BatchRunner runner(scene, o, dir);
+    runner.resume_from_checkpoint();
+    return runner.run();
+  }
   Runner runner(scene, o, dir);
   runner.resume_from_checkpoint();
   return runner.run();

@@ -18,6 +18,7 @@ struct RunOptions {
   int realization = -1;   // -1: all realizations
   bool overwrite = false;
   int progress = -1;      // -1: a live line on a terminal, log lines otherwise; 0: quiet
+  int batch = 1;          // realizations stepped together in one batched engine (1: one at a time)
 };
 
 // Settling of a pile: translational kinetic energy (rotation about contact normals is undamped in

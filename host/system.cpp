@@ -295,9 +295,11 @@ void System::push_to_device() {
 std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
   if (solos.empty()) throw InputError("run.batch = 0: a batch needs at least one pile");
   const System& s0 = *solos[0];
+  int labels = 0;  // a fresh pour has none yet; the others agree
+  for (const System* s : solos) labels = std::max(labels, s->n_labels_);
   for (std::size_t q = 0; q < solos.size(); ++q) {
     const System& s = *solos[q];
-    if (s.piles_ != 1 || s.n_ != s0.n_ || s.dt_ != s0.dt_ || s.n_labels_ != s0.n_labels_ ||
+    if (s.piles_ != 1 || s.n_ != s0.n_ || s.dt_ != s0.dt_ || (s.n_labels_ != 0 && s.n_labels_ != labels) ||
         s.feat_.tangential != s0.feat_.tangential || s.feat_.polydisperse != s0.feat_.polydisperse ||
         s.feat_.tally != s0.feat_.tally || s.feat_.moving_walls != s0.feat_.moving_walls)
       throw InputError("batch: pile " + std::to_string(q) +
@@ -326,7 +328,7 @@ std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
   b->fprm_.dt = static_cast<real>(b->dt_);
   b->iprm_.dt = static_cast<real>(b->dt_);
   b->t0_ = s0.time();
-  b->n_labels_ = s0.n_labels_;
+  b->n_labels_ = labels;
   b->label_partial_.assign(
       static_cast<std::size_t>(reduce_partials(b->n_, b->piles_)) * b->n_labels_ * kNumEnergyFields, 0);
   if (b->mapped_) dev_enter(b->label_partial_);

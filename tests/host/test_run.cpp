@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
@@ -60,13 +61,19 @@ bool run_and_kill(const std::vector<std::string>& args, int ms) {
   return true;
 }
 
-void expect_same_taps(const std::string& a, const std::string& b) {
-  const auto ra = tapdem::ResultsFile::read_taps(a), rb = tapdem::ResultsFile::read_taps(b);
+void expect_same_taps(const std::string& a, const std::string& b, bool any_order = false) {
+  auto ra = tapdem::ResultsFile::read_taps(a), rb = tapdem::ResultsFile::read_taps(b);
+  if (any_order) {  // a batched run commits rows in the order its piles finish them
+    auto by_tap = [](const auto& x, const auto& y) { return x.tap < y.tap; };
+    std::sort(ra.begin(), ra.end(), by_tap);
+    std::sort(rb.begin(), rb.end(), by_tap);
+  }
   ASSERT_EQ(ra.size(), rb.size());
   std::size_t differ = 0;
   for (std::size_t k = 0; k < ra.size(); ++k) {
     EXPECT_EQ(ra[k].tap, rb[k].tap);
-    differ += ra[k].steps != rb[k].steps || ra[k].ke_final != rb[k].ke_final ||
+    differ += ra[k].realization != rb[k].realization || ra[k].settle_time != rb[k].settle_time ||
+              ra[k].steps != rb[k].steps || ra[k].ke_final != rb[k].ke_final ||
               ra[k].phi != rb[k].phi || ra[k].phi_pile != rb[k].phi_pile;
     for (std::size_t l = 0; l < ra[k].e_eff_mgd.size(); ++l)
       differ += !(ra[k].e_eff_mgd[l] == rb[k].e_eff_mgd[l] ||
@@ -183,6 +190,52 @@ TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
             << " interrupted runs completed by resume, each identical to the uninterrupted one\n";
   EXPECT_GE(kills, kMinKills);
   expect_same_taps(ref + "/results.h5", cut + "/results.h5");
+  fs::remove_all(ref);
+  fs::remove_all(cut);
+}
+
+TEST(Run, BatchedRealizationsEqualOneAtATimeAndSurviveKills) {
+  const std::string ref = tmpdir("batch-ref"), cut = tmpdir("batch-cut");
+  const std::vector<std::string> common = {"--set", "run.realizations=3", "--set", "output.checkpoint_every=1",
+                                           "--quiet", "--threads", "1"};
+  std::vector<std::string> args = {"run", kScene, "--out", ref};
+  args.insert(args.end(), common.begin(), common.end());
+  const auto t0 = std::chrono::steady_clock::now();
+  {
+    std::string cmd = kBin;
+    for (const auto& a : args) cmd += " " + a;
+    const Out o = sh(cmd);
+    ASSERT_EQ(o.rc, 0) << o.out;
+  }
+  const double full_ms =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  const auto n_taps = tapdem::ResultsFile::completed_taps(ref + "/results.h5");
+  ASSERT_EQ(n_taps, 12);
+  // Three realizations in one batched engine, killed at random moments and resumed.
+  args = {"run", kScene, "--out", cut, "--batch", "3"};
+  args.insert(args.end(), common.begin(), common.end());
+  std::mt19937 gen(77);
+  std::uniform_int_distribution<int> delay(std::max(50, int(0.1 * full_ms)), std::max(100, int(0.35 * full_ms)));
+  auto resumable = [&]() {
+    return fs::exists(cut + "/results.h5") && !tapdem::list_checkpoints(cut).empty();
+  };
+  int kills = 0;
+  for (int round = 0; kills < 4 && round < 40; ++round) {
+    if (!resumable()) fs::remove_all(cut);
+    const bool killed = resumable() ? run_and_kill({"resume", cut, "--quiet", "--threads", "1"}, delay(gen))
+                                    : run_and_kill(args, delay(gen));
+    if (!killed) break;
+    ++kills;
+  }
+  if (resumable()) {
+    ASSERT_FALSE(run_and_kill({"resume", cut, "--quiet", "--threads", "1"}, 3600000));
+  } else {
+    fs::remove_all(cut);
+    ASSERT_FALSE(run_and_kill(args, 3600000));
+  }
+  std::cout << "[run] batched run (3 realizations) SIGKILLed " << kills
+            << " times and resumed; rows and frames compared with one-at-a-time realizations (tolerance 0)\n";
+  expect_same_taps(ref + "/results.h5", cut + "/results.h5", true);
   fs::remove_all(ref);
   fs::remove_all(cut);
 }

@@ -24,6 +24,8 @@ cli::Registration run_cmd(
       sub.add_option("--out", a->out, "run directory (default: runs/<scene name>)");
       sub.add_option("--threads", a->o.threads, "OpenMP threads (0: all cores)");
       sub.add_option("--realization", a->o.realization, "run only realization K (0-based)");
+      sub.add_option("--batch", a->o.batch,
+                     "step B realizations together in one batched engine (same results as one at a time)");
       sub.add_option("--set", a->set, "override a scene key, KEY=VALUE (repeatable)");
       sub.add_flag("--overwrite", a->o.overwrite, "replace an existing run directory");
       sub.add_flag("--quiet", a->quiet, "no progress output");

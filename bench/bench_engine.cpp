@@ -78,6 +78,21 @@ void BM_FullStep(benchmark::State& st) {
       static_cast<double>(s.stats().rebuilds) / static_cast<double>(std::max<std::int64_t>(1, s.stats().steps));
 }
 
+// The neighbor skin (arg 1, in micrometres): fewer listed partners against more frequent rebuilds.
+void BM_FullStepSkin(benchmark::State& st) {
+  const auto n = static_cast<std::size_t>(st.range(0));
+  EngineConfig c = paper();
+  c.skin = static_cast<double>(st.range(1)) * 1e-6;
+  System s(c, dense_pile(n));
+  s.run(200);  // the lattice relaxes: rebuilds then come at their steady rate
+  const auto r0 = s.stats().rebuilds, s0 = s.stats().steps;
+  for (auto _ : st) s.step();
+  set_counters(st, n);
+  st.counters["rebuild_fraction"] = static_cast<double>(s.stats().rebuilds - r0) /
+                                    static_cast<double>(std::max<std::int64_t>(1, s.stats().steps - s0));
+  st.counters["slots_per_grain"] = static_cast<double>(s.stride());
+}
+
 // Specialisations at N = 10,000: arg 0 = friction capped (reference), 1 = frictionless,
 // 2 = LIGGGHTS tangential, 3 = energy tally on, 4 = static walls, 5 = monodisperse.
 void BM_ForcesVariant(benchmark::State& st) {
@@ -103,6 +118,7 @@ void BM_ForcesVariant(benchmark::State& st) {
 BENCHMARK(BM_NeighborBuild)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ContactForces)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FullStep)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_FullStepSkin)->ArgsProduct({{10000}, {50, 100, 250, 500}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ForcesVariant)->DenseRange(0, 5)->Unit(benchmark::kMillisecond);
 
 }  // namespace

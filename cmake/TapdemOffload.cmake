@@ -3,13 +3,13 @@
 # must say -foffload=disable; sm_80 is GCC 12's newest ISA and CUDA 13's ptxas rejects the default.
 if(TAPDEM_OFFLOAD)
   set(TAPDEM_KERNEL_FLAGS -foffload=nvptx-none "-foffload-options=nvptx-none=-march=sm_80"
-      -fcf-protection=none -fno-stack-protector)
+      -fcf-protection=none -fno-stack-protector -fno-math-errno)
   # The device image needs the nvptx libm (sqrt keeps errno semantics otherwise) and libatomic
   # (GCC combines some reductions with 16-byte compare-and-swap).
   set(TAPDEM_KERNEL_LINK -fopenmp ${TAPDEM_KERNEL_FLAGS} "-foffload-options=nvptx-none=-lm -latomic" -no-pie)
   set(TAPDEM_OFFLOAD_DEFINE TAPDEM_OFFLOAD=1)
 else()
-  set(TAPDEM_KERNEL_FLAGS -foffload=disable)
+  set(TAPDEM_KERNEL_FLAGS -foffload=disable -fno-math-errno)
   set(TAPDEM_KERNEL_LINK -foffload=disable)
   set(TAPDEM_OFFLOAD_DEFINE TAPDEM_OFFLOAD=0)
 endif()

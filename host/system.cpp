@@ -252,6 +252,9 @@ void System::map_to_device() {
     for (auto* v : {&nl_count_[b], &nl_index_[b], &nl_pid_[b]}) dev_enter(*v);
     for (auto* v : {&nl_xi_x_[b], &nl_xi_y_[b], &nl_xi_z_[b]}) dev_enter(*v);
   }
+  for (auto* v : {&pair_lower_, &pair_mirror_}) dev_enter(*v);
+  dev_enter(pair_touch_);
+  for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
   mapped_ = true;
 }
 
@@ -268,6 +271,9 @@ void System::unmap_from_device() {
     for (auto* v : {&nl_count_[b], &nl_index_[b], &nl_pid_[b]}) dev_exit(*v);
     for (auto* v : {&nl_xi_x_[b], &nl_xi_y_[b], &nl_xi_z_[b]}) dev_exit(*v);
   }
+  for (auto* v : {&pair_lower_, &pair_mirror_}) dev_exit(*v);
+  dev_exit(pair_touch_);
+  for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
   mapped_ = false;
 }
 
@@ -442,6 +448,46 @@ NeighborView System::nview(int b) {
   return v;
 }
 
+PairView System::pairview() {
+  PairView v;
+  v.stride = stride_[cur_];
+  v.lower = pair_lower_.data();
+  v.mirror = pair_mirror_.data();
+  v.touch = pair_touch_.data();
+  v.fx = pair_fx_.data(); v.fy = pair_fy_.data(); v.fz = pair_fz_.data();
+  v.cx = pair_cx_.empty() ? nullptr : pair_cx_.data();
+  v.cy = pair_cy_.empty() ? nullptr : pair_cy_.data();
+  v.cz = pair_cz_.empty() ? nullptr : pair_cz_.data();
+  return v;
+}
+
+// Sizes the pair scratch for the current list's stride and links every slot to its mirror.
+void System::link_pair_scratch() {
+  const std::size_t slots = static_cast<std::size_t>(n_) * static_cast<std::size_t>(stride_[cur_]);
+  const bool torque = feat_.tangential != TangentialMode::none;
+  if (pair_mirror_.size() != slots || pair_lower_.size() != static_cast<std::size_t>(n_)) {
+    if (mapped_) {
+      for (auto* v : {&pair_lower_, &pair_mirror_}) dev_exit(*v);
+      dev_exit(pair_touch_);
+      for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
+    }
+    pair_lower_.assign(static_cast<std::size_t>(n_), 0);
+    pair_mirror_.assign(slots, 0);
+    pair_touch_.assign(slots, 0);
+    for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(slots, 0);
+    for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? slots : 0, 0);
+    if (mapped_) {
+      for (auto* v : {&pair_lower_, &pair_mirror_}) dev_enter(*v);
+      dev_enter(pair_touch_);
+      for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
+    }
+  }
+  const index_t bad = link_pairs(pview(), nview(cur_), pairview(), on_device_);
+  if (bad > 0)
+    throw RuntimeFailure("neighbor list is not symmetric (" + std::to_string(bad) +
+                         " unmatched slots of one grain): internal error, please report");
+}
+
 WallHistoryView System::wview() {
   WallHistoryView w;
   w.n = n_;
@@ -508,6 +554,7 @@ void System::rebuild() {
     }
   }
   cur_ = fresh;
+  link_pair_scratch();
   mark_reference_positions(p, on_device_);
   ++stats_.rebuilds;
 }
@@ -608,7 +655,7 @@ bool System::tap_finished() const {
 
 void System::compute_forces() {
   enter();
-  contact_forces(feat_, pview(), nview(cur_), wview(), box_, fprm_, fwall_z_.data(), on_device_);
+  contact_forces(feat_, pview(), nview(cur_), pairview(), wview(), box_, fprm_, fwall_z_.data(), on_device_);
 }
 
 void System::step() {
@@ -862,6 +909,7 @@ void System::restore(const Snapshot& s) {
       static_cast<std::size_t>(reduce_partials(n_, piles_)) * n_labels_ * kNumEnergyFields, 0);
   if (on_device_) map_to_device();
   refresh_order();
+  link_pair_scratch();
   update_container();
 }
 

@@ -8,9 +8,9 @@ namespace tapdem {
 namespace {
 
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched, bool Tally>
-void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const WallHistoryView& wh,
-                         const ContainerState& box, const ForceParams& prm, real* fwall_z,
-                         bool on_device) {
+void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const PairView& pv,
+                         const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                         real* fwall_z, bool on_device) {
   (void)on_device;
   constexpr bool kFriction = Mode != TangentialMode::none;
   const index_t n = p.n, stride = nl.stride;
@@ -19,6 +19,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
   real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
   const index_t *cnt = nl.count, *idx = nl.index;
   real *hx = nl.xi_x, *hy = nl.xi_y, *hz = nl.xi_z;
+  const index_t *lower = pv.lower, *mirror = pv.mirror;
+  std::int8_t* touch = pv.touch;
+  real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
   real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
   real* fwz = fwall_z;
   const PairParams gg = prm.grain, gw = prm.wall;
@@ -30,6 +33,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
   const ContainerState bx = box;  // by value: each pile's floor, lid and velocity
   const index_t* pile = p.pile;
 
+  // Pass 1: every pair once, from the side of its lower-id grain (its slots from lower[i] on).
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
     const real xi = x[i], yi = y[i], zi = z[i];
@@ -42,19 +46,15 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
       wzi = wz[i];
     }
     const real imi = Poly ? inv_mass[i] : real(0);
-    const real mi = Poly ? real(1) / imi : mono_m;
-    const index_t q = Batched ? pile[i] : 0;
-    const real zf = bx.z_floor[q], zl = bx.z_lid[q];
-    const real vwall = Moving ? bx.vz[q] : real(0);
-    accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
     const index_t row = i * stride, m = cnt[i];
-    for (index_t s = 0; s < m; ++s) {
+    for (index_t s = lower[i]; s < m; ++s) {
       const index_t j = idx[row + s];
       const real dx = xi - x[j], dy = yi - y[j], dz = zi - z[j];
       const real rj = Poly ? rad[j] : mono_r;
       const real rsum = ri + rj;
       const real r2 = dx * dx + dy * dy + dz * dz;
       if (r2 >= rsum * rsum) {
+        touch[row + s] = 0;
         if constexpr (kFriction) {
           // A broken contact forgets its tangential spring.
           if (hx[row + s] != real(0) || hy[row + s] != real(0) || hz[row + s] != real(0))
@@ -82,7 +82,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
       real xix = 0, xiy = 0, xiz = 0;
       if constexpr (kFriction) {
         // Contact-point velocity: (r_i w_i + r_j w_j) x n, summed in an order-free way so the
-        // pair (i,j) and (j,i) see exactly opposite values.
+        // law is antisymmetric: the partner's side would see exactly the opposite values.
         const real ax = ri * wxi + rj * wx[j], ay = ri * wyi + rj * wy[j],
                    az = ri * wzi + rj * wz[j];
         ux -= ay * nz - az * ny;
@@ -94,20 +94,64 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
       }
       const ContactResult c =
           hertz_mindlin<Mode>(gg, delta, r_star, m_star, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
-      sfx += c.fn * nx + c.ftx;
-      sfy += c.fn * ny + c.fty;
-      sfz += c.fn * nz + c.ftz;
+      touch[row + s] = 1;
+      pfx[row + s] = c.fn * nx + c.ftx;
+      pfy[row + s] = c.fn * ny + c.fty;
+      pfz[row + s] = c.fn * nz + c.ftz;
       if constexpr (kFriction) {
         hx[row + s] = xix;
         hy[row + s] = xiy;
         hz[row + s] = xiz;
-        // torque on i: (-r_i n) x F_t
-        stx -= ri * (ny * c.ftz - nz * c.fty);
-        sty -= ri * (nz * c.ftx - nx * c.ftz);
-        stz -= ri * (nx * c.fty - ny * c.ftx);
+        pcx[row + s] = ny * c.ftz - nz * c.fty;
+        pcy[row + s] = nz * c.ftx - nx * c.ftz;
+        pcz[row + s] = nx * c.fty - ny * c.ftx;
       }
     }
+  }
 
+  // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result, negated,
+  // through the mirror slot), then its walls.
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t i = 0; i < n; ++i) {
+    const real xi = x[i], yi = y[i], zi = z[i];
+    const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
+    const real ri = Poly ? rad[i] : mono_r;
+    real wxi = 0, wyi = 0, wzi = 0;
+    if constexpr (kFriction) {
+      wxi = wx[i];
+      wyi = wy[i];
+      wzi = wz[i];
+    }
+    const real mi = Poly ? real(1) / inv_mass[i] : mono_m;
+    const index_t q = Batched ? pile[i] : 0;
+    const real zf = bx.z_floor[q], zl = bx.z_lid[q];
+    const real vwall = Moving ? bx.vz[q] : real(0);
+    accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
+    const index_t row = i * stride, m = cnt[i], lo = lower[i];
+    for (index_t s = 0; s < lo; ++s) {
+      const index_t k = mirror[row + s];
+      if (!touch[k]) continue;
+      sfx -= pfx[k];
+      sfy -= pfy[k];
+      sfz -= pfz[k];
+      if constexpr (kFriction) {
+        stx -= ri * pcx[k];
+        sty -= ri * pcy[k];
+        stz -= ri * pcz[k];
+      }
+    }
+    for (index_t s = lo; s < m; ++s) {
+      const index_t k = row + s;
+      if (!touch[k]) continue;
+      sfx += pfx[k];
+      sfy += pfy[k];
+      sfz += pfz[k];
+      if constexpr (kFriction) {
+        stx -= ri * pcx[k];
+        sty -= ri * pcy[k];
+        stz -= ri * pcz[k];
+      }
+    }
     // Walls: a grain of infinite radius and mass, so R* = r_i and m* = m_i.
     accum fwall = 0;
     for (int w = 0; w < kNumWalls; ++w) {
@@ -185,49 +229,49 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Wa
 
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched>
 void pick_tally(const Features& f, const ParticleView& p, const NeighborView& nl,
-                const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                 real* fwall_z, bool dev) {
   if (f.tally)
-    contact_forces_impl<Mode, Poly, Moving, Batched, true>(p, nl, wh, box, prm, fwall_z, dev);
+    contact_forces_impl<Mode, Poly, Moving, Batched, true>(p, nl, pv, wh, box, prm, fwall_z, dev);
   else
-    contact_forces_impl<Mode, Poly, Moving, Batched, false>(p, nl, wh, box, prm, fwall_z, dev);
+    contact_forces_impl<Mode, Poly, Moving, Batched, false>(p, nl, pv, wh, box, prm, fwall_z, dev);
 }
 
 template <TangentialMode Mode, bool Poly>
 void pick_moving(const Features& f, const ParticleView& p, const NeighborView& nl,
-                 const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                 const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                  real* fwall_z, bool dev) {
   // Static containers are the same for every pile, so only moving ones need the per-pile lookup.
   if (f.moving_walls && box.piles > 1)
-    pick_tally<Mode, Poly, true, true>(f, p, nl, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, true, true>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
   else if (f.moving_walls)
-    pick_tally<Mode, Poly, true, false>(f, p, nl, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, true, false>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
   else
-    pick_tally<Mode, Poly, false, false>(f, p, nl, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, false, false>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
 }
 
 template <TangentialMode Mode>
 void pick_poly(const Features& f, const ParticleView& p, const NeighborView& nl,
-               const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+               const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                real* fwall_z, bool dev) {
   if (f.polydisperse)
-    pick_moving<Mode, true>(f, p, nl, wh, box, prm, fwall_z, dev);
+    pick_moving<Mode, true>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
   else
-    pick_moving<Mode, false>(f, p, nl, wh, box, prm, fwall_z, dev);
+    pick_moving<Mode, false>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
 }
 
 }  // namespace
 
 void contact_forces(const Features& f, const ParticleView& p, const NeighborView& nl,
-                    const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                    const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, bool on_device) {
   switch (f.tangential) {
     case TangentialMode::none:
-      return pick_poly<TangentialMode::none>(f, p, nl, wh, box, prm, fwall_z, on_device);
+      return pick_poly<TangentialMode::none>(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
     case TangentialMode::capped:
-      return pick_poly<TangentialMode::capped>(f, p, nl, wh, box, prm, fwall_z, on_device);
+      return pick_poly<TangentialMode::capped>(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
     case TangentialMode::liggghts:
-      return pick_poly<TangentialMode::liggghts>(f, p, nl, wh, box, prm, fwall_z, on_device);
+      return pick_poly<TangentialMode::liggghts>(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
   }
 }
 

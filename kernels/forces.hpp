@@ -24,10 +24,10 @@ struct ForceParams {
 };
 
 // With box.piles > 1 (a batched ensemble), p.pile says which container each grain is in.
-// Gather formulation: thread i sums the forces of its own contacts (full list, no atomics), so the
-// result does not depend on the thread count. Writes f, t (and fwall_z when tally is on).
+// Each pair is evaluated once and every grain gathers its pairs in partner-id order (PairView, no
+// atomics), so the result does not depend on the thread count or memory order. Writes f, t (and fwall_z when tally is on).
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
-                    const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                    const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, bool on_device);
 
 }  // namespace tapdem

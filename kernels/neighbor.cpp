@@ -210,6 +210,38 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
   return most;
 }
 
+index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv, bool on_device) {
+  (void)on_device;
+  const index_t n = p.n, stride = nl.stride;
+  const index_t* id = p.id;
+  const index_t *cnt = nl.count, *idx = nl.index, *pid = nl.partner_id;
+  index_t *lower = pv.lower, *mirror = pv.mirror;
+  index_t missing = 0;
+  TAPDEM_PARALLEL_FOR_MAX(on_device, missing)
+  for (index_t i = 0; i < n; ++i) {
+    const index_t row = i * stride, m = cnt[i], me = id[i];
+    index_t lo = 0;
+    while (lo < m && pid[row + lo] < me) ++lo;
+    lower[i] = lo;
+    index_t bad = 0;
+    for (index_t s = 0; s < m; ++s) {
+      const index_t j = idx[row + s], jrow = j * stride;
+      // Binary search for me in j's row (sorted by partner id).
+      index_t a = 0, b = cnt[j];
+      while (a < b) {
+        const index_t c = (a + b) / 2;
+        if (pid[jrow + c] < me) a = c + 1;
+        else b = c;
+      }
+      const bool found = a < cnt[j] && pid[jrow + a] == me;
+      mirror[row + s] = found ? jrow + a : -1;
+      bad += found ? 0 : 1;
+    }
+    missing = std::max(missing, bad);
+  }
+  return missing;
+}
+
 void mark_reference_positions(const ParticleView& p, bool on_device) {
   (void)on_device;
   const index_t n = p.n;

@@ -44,6 +44,10 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
                         const NeighborView& old, const NeighborView& fresh, bool history,
                         bool on_device);
 
+// Fills pv.lower and pv.mirror for the list `nl` (rows sorted by partner id, the list symmetric).
+// Returns the most slots of one grain whose partner does not list it back (0 unless corrupted).
+index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv, bool on_device);
+
 // Records the current positions as the reference for the skin test.
 void mark_reference_positions(const ParticleView& p, bool on_device);
 

@@ -31,6 +31,19 @@ struct NeighborView {
   real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;  // [n*stride]
 };
 
+// Newton's third law without atomics: each pair's force is computed once, by the grain with the
+// lower id (its "upper" slots, partner id above its own), into per-slot scratch; every grain then
+// sums its slots in partner-id order, reading a lower partner's result through `mirror`. The sums
+// are bitwise those of evaluating every pair from both sides (the contact law is antisymmetric).
+struct PairView {
+  index_t stride = 0;
+  index_t *lower = nullptr;     // [n] slots of grain i with partner id below id_i (they come first)
+  index_t *mirror = nullptr;    // [n*stride] slot of grain i in its partner's row
+  std::int8_t *touch = nullptr; // [n*stride] upper slot in contact this step
+  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // [n*stride] force on the slot's owner
+  real *cx = nullptr, *cy = nullptr, *cz = nullptr;  // [n*stride] n x F_t (torque / -r_self)
+};
+
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.
 inline constexpr int kWallFloor = 0, kWallSide = 1, kWallLid = 2, kNumWalls = 3;
 struct WallHistoryView {

@@ -17,7 +17,7 @@ namespace tapdem {
 enum class TangentialMode : int {
   none = 0,     // mu = 0: no tangential force, no rotation, no history
   capped = 1,   // |spring + damping| <= mu |F_n| (default; LAMMPS gran/hertz/history)
-  liggghts = 2  // spring limited to mu |F_n|, damping added afterwards (LIGGGHTS 3.8)
+  liggghts = 2  // LIGGGHTS 3.8: sliding carries the capped spring alone, sticking adds damping
 };
 
 // Material constants of one contact pair, derived once on the host.
@@ -91,6 +91,8 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
       r.fty = fty;
       r.ftz = ftz;
     } else {
+      // LIGGGHTS 3.8 (tangential_model_history.h): a sliding contact carries the capped spring
+      // force alone; only a sticking one adds the tangential damping, uncapped.
       real fsx = -k_t * sx, fsy = -k_t * sy, fsz = -k_t * sz;
       const real f2 = fsx * fsx + fsy * fsy + fsz * fsz;
       if (f2 > f_lim * f_lim) {
@@ -102,10 +104,14 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
         sx = -fsx * inv_kt;
         sy = -fsy * inv_kt;
         sz = -fsz * inv_kt;
+        r.ftx = fsx;
+        r.fty = fsy;
+        r.ftz = fsz;
+      } else {
+        r.ftx = fsx - gamma_t * vtx;
+        r.fty = fsy - gamma_t * vty;
+        r.ftz = fsz - gamma_t * vtz;
       }
-      r.ftx = fsx - gamma_t * vtx;
-      r.fty = fsy - gamma_t * vty;
-      r.ftz = fsz - gamma_t * vtz;
     }
     xix = sx;
     xiy = sy;

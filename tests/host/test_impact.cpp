@@ -158,9 +158,10 @@ TEST(Impact, ObliqueStickingRegimeRollsNearFiveSevenths) {
   EXPECT_GT(r.restitution_tangential, sliding + 0.5);
 }
 
-TEST(Impact, LiggghtsModeExceedsCoulombWhenSliding) {
-  // LIGGGHTS 3.8 adds the tangential damping after the Coulomb limit; the effective friction
-  // (tangential / normal impulse) then exceeds mu. Measured, not forced: print it.
+TEST(Impact, LiggghtsModeDampsUncappedWhileSticking) {
+  // LIGGGHTS 3.8 drops the tangential damping while a contact slides but adds it, uncapped, while
+  // it sticks (the first and last moments of an oblique impact), so its effective friction
+  // (tangential / normal impulse) exceeds mu; the capped mode stays at mu. Measured: print it.
   const double mu = 0.5, angle = 75.0;
   ImpactSpec a = spec("wall", 1.0, 0.5, mu, angle), b = a;
   b.liggghts_tangential = true;

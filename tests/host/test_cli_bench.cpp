@@ -1,0 +1,293 @@
+// `tapdem bench` end to end on tiny piles: one JSON object with sane fields, a cached pour that
+// continues bitwise like a fresh one, a damaged cache re-poured, bad options refused with exit 2.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <variant>
+#include <vector>
+
+#include "test_support.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using tapdem::testing::TempDir;
+
+// Just enough JSON for the bench output: objects, arrays, numbers, strings, booleans, null.
+struct Json {
+  std::variant<std::nullptr_t, bool, double, std::string, std::vector<Json>, std::map<std::string, Json>> v;
+  bool has(const std::string& k) const {
+    const auto* m = std::get_if<std::map<std::string, Json>>(&v);
+    return m && m->count(k);
+  }
+  const Json& operator[](const std::string& k) const { return std::get<std::map<std::string, Json>>(v).at(k); }
+  const std::vector<Json>& array() const { return std::get<std::vector<Json>>(v); }
+  double number() const { return std::holds_alternative<std::nullptr_t>(v) ? NAN : std::get<double>(v); }
+  bool boolean() const { return std::get<bool>(v); }
+  const std::string& str() const { return std::get<std::string>(v); }
+};
+
+class JsonParser {
+ public:
+  explicit JsonParser(const std::string& s) : s_(s) {}
+  Json document() {
+    Json j = value();
+    skip();
+    if (i_ != s_.size()) throw std::runtime_error("trailing text after the JSON value");
+    return j;
+  }
+
+ private:
+  void skip() {
+    while (i_ < s_.size() && std::isspace(static_cast<unsigned char>(s_[i_]))) ++i_;
+  }
+  void expect(char c) {
+    skip();
+    if (i_ >= s_.size() || s_[i_] != c) throw std::runtime_error(std::string("expected ") + c);
+    ++i_;
+  }
+  std::string string() {
+    expect('"');
+    std::string out;
+    while (i_ < s_.size() && s_[i_] != '"') {
+      if (s_[i_] == '\\') ++i_;
+      out += s_[i_++];
+    }
+    if (i_ >= s_.size()) throw std::runtime_error("unterminated string");
+    ++i_;
+    return out;
+  }
+  Json value() {
+    skip();
+    if (i_ >= s_.size()) throw std::runtime_error("unexpected end");
+    const char c = s_[i_];
+    if (c == '{') {
+      ++i_;
+      std::map<std::string, Json> m;
+      skip();
+      if (s_[i_] == '}') return ++i_, Json{m};
+      for (;;) {
+        std::string k = string();
+        expect(':');
+        m[k] = value();
+        skip();
+        if (s_[i_] == '}') return ++i_, Json{m};
+        expect(',');
+      }
+    }
+    if (c == '[') {
+      ++i_;
+      std::vector<Json> a;
+      skip();
+      if (s_[i_] == ']') return ++i_, Json{a};
+      for (;;) {
+        a.push_back(value());
+        skip();
+        if (s_[i_] == ']') return ++i_, Json{a};
+        expect(',');
+      }
+    }
+    if (c == '"') return Json{string()};
+    if (s_.compare(i_, 4, "null") == 0) return i_ += 4, Json{nullptr};
+    if (s_.compare(i_, 4, "true") == 0) return i_ += 4, Json{true};
+    if (s_.compare(i_, 5, "false") == 0) return i_ += 5, Json{false};
+    std::size_t used = 0;
+    const double d = std::stod(s_.substr(i_), &used);
+    i_ += used;
+    return Json{d};
+  }
+  const std::string& s_;
+  std::size_t i_ = 0;
+};
+
+struct Outcome {
+  int rc;
+  std::string out, err;
+};
+
+const std::string kCi = std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml";
+
+// stdout and stderr apart: --json must put exactly one object on stdout.
+Outcome bench(const TempDir& dir, const std::string& args) {
+  const std::string out = (dir.path / "stdout").string(), err = (dir.path / "stderr").string();
+  const std::string cmd = std::string("'") + TAPDEM_BINARY + "' bench " + args + " > '" + out + "' 2> '" + err + "'";
+  const int status = std::system(cmd.c_str());
+  auto slurp = [](const std::string& p) {
+    std::ifstream in(p);
+    std::stringstream ss;
+    ss << in.rdbuf();
+    return ss.str();
+  };
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, slurp(out), slurp(err)};
+}
+
+Json parse(const Outcome& o) {
+  EXPECT_EQ(o.rc, 0) << o.err;
+  return JsonParser(o.out).document();
+}
+
+std::string cache_opt(const TempDir& dir) { return " --cache '" + (dir.path / "cache").string() + "'"; }
+
+TEST(CliBench, JsonHasEveryFieldWithSaneValues) {
+  TempDir dir("tapdem_bench");
+  const Json j = parse(bench(dir, "'" + kCi + "' --grains 300 --steps 200 --tap --threads 2 --json" + cache_opt(dir)));
+  EXPECT_EQ(j["n_particles"].number(), 300);
+  EXPECT_EQ(j["steps"].number(), 200);
+  EXPECT_GT(j["wall_s"].number(), 0);
+  EXPECT_GT(j["particle_steps_per_s"].number(), 1e4);
+  EXPECT_NEAR(j["particle_steps_per_s"].number(), 300 * 200 / j["wall_s"].number(),
+              1e-9 * j["particle_steps_per_s"].number());
+  EXPECT_GT(j["dt"].number(), 1e-8);
+  EXPECT_LT(j["dt"].number(), 1e-5);
+  EXPECT_DOUBLE_EQ(j["skin"].number(), 0.25 * 0.00102);  // a quarter of the largest diameter
+  EXPECT_EQ(j["threads"].number(), 2);
+  EXPECT_TRUE(j["real"].str() == "double" || j["real"].str() == "float") << j["real"].str();
+  EXPECT_GE(j["rebuild_fraction"].number(), 0);
+  EXPECT_LE(j["rebuild_fraction"].number(), 1);
+  EXPECT_GT(j["memory_bytes_per_grain"].number(), 100);
+  EXPECT_LT(j["memory_bytes_per_grain"].number(), 1e5);
+  EXPECT_FALSE(j["memory_method"].str().empty());
+  EXPECT_FALSE(j["cached"].boolean());
+  const double phi = j["phi_after_pour"].number();
+  std::printf("phi_after_pour = %.5f over %g grains (expected in [0.5, 0.7])\n", phi,
+              j["bulk_after_pour"]["grains"].number());
+  EXPECT_GE(phi, 0.5);
+  EXPECT_LE(phi, 0.7);
+  EXPECT_GT(j["bulk_after_pour"]["grains"].number(), 20);
+  const Json& tap = j["tap"];
+  EXPECT_GT(tap["steps"].number(), 0);
+  EXPECT_GT(tap["wall_s"].number(), 0);
+  EXPECT_GT(tap["particle_steps_per_s"].number(), 1e4);
+  EXPECT_TRUE(tap["settled"].boolean());
+  EXPECT_GT(tap["settle_time_s"].number(), 2 * M_PI / j["omega"].number() / 2);  // after the half sine
+  EXPECT_LE(tap["settle_time_s"].number(), 0.09 + 1e-3);                        // settle.max_time
+  EXPECT_GE(tap["rebuild_fraction"].number(), 0);
+  EXPECT_LE(tap["rebuild_fraction"].number(), 1);
+  EXPECT_GE(tap["phi_after_tap"].number(), 0.5);
+  EXPECT_LE(tap["phi_after_tap"].number(), 0.7);
+  EXPECT_DOUBLE_EQ(tap["amplitude"].number(), 0.001);  // the scene's first tap
+  const auto& trace = tap["ke_trace"].array();
+  ASSERT_GT(trace.size(), 100u);  // one sample per ~1e-4 s of a tap longer than 0.0235 s
+  double t_prev = -1, peak = 0;
+  for (const Json& row : trace) {
+    ASSERT_EQ(row.array().size(), 3u);
+    const double t = row.array()[0].number(), kt = row.array()[1].number(), kr = row.array()[2].number();
+    EXPECT_GT(t, t_prev);
+    EXPECT_NEAR(t - t_prev, 1e-4, t_prev < 0 ? 1.0 : 0.5 * j["dt"].number());
+    EXPECT_GE(kt, 0);
+    EXPECT_GE(kr, 0);
+    t_prev = t;
+    peak = std::max(peak, kt);
+  }
+  // The floor launches the pile at A omega = 0.13 m/s: its KE must reach the order of M v^2 / 2.
+  std::printf("peak translational KE %.3g J\n", peak);
+  EXPECT_GT(peak, 1e-6);
+}
+
+TEST(CliBench, CachedPileContinuesBitwiseLikeAFreshPour) {
+  TempDir dir("tapdem_bench");
+  const std::string args = "'" + kCi + "' --grains 200 --steps 50 --tap --amplitude 0.0005 --json" + cache_opt(dir);
+  const Json fresh = parse(bench(dir, args));
+  const Outcome second = bench(dir, args);
+  const Json cached = parse(second);
+  EXPECT_FALSE(fresh["cached"].boolean());
+  EXPECT_TRUE(cached["cached"].boolean());
+  EXPECT_EQ(fresh["cache_file"].str(), cached["cache_file"].str());
+  EXPECT_TRUE(fs::exists(cached["cache_file"].str()));
+  EXPECT_EQ(fresh["pour"]["steps"].number(), cached["pour"]["steps"].number());
+  EXPECT_EQ(fresh["dt"].number(), cached["dt"].number());
+  // The same pile and the same future: every KE sample of the tap agrees to the last bit.
+  EXPECT_EQ(fresh["tap"]["steps"].number(), cached["tap"]["steps"].number());
+  const auto &a = fresh["tap"]["ke_trace"].array(), &b = cached["tap"]["ke_trace"].array();
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t k = 0; k < a.size(); ++k)
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(a[k].array()[c].number(), b[k].array()[c].number()) << k;
+  // The pour is not repeated: the second call is faster (it skips ~1e5 steps).
+  std::printf("wall: fresh pour %.3g s, cached call skipped it\n", fresh["pour"]["wall_s"].number());
+  // A different grain count is a different pile.
+  const Json other = parse(bench(dir, "'" + kCi + "' --grains 201 --steps 10 --json" + cache_opt(dir)));
+  EXPECT_FALSE(other["cached"].boolean());
+  EXPECT_NE(other["cache_file"].str(), fresh["cache_file"].str());
+}
+
+TEST(CliBench, DamagedCacheIsIgnoredAndPouredAgain) {
+  TempDir dir("tapdem_bench");
+  const std::string args = "'" + kCi + "' --grains 150 --steps 20 --json" + cache_opt(dir);
+  const Json first = parse(bench(dir, args));
+  const std::string file = first["cache_file"].str();
+  ASSERT_TRUE(fs::exists(file));
+  for (const char* damage : {"flip", "truncate"}) {
+    if (std::string(damage) == "flip") {
+      std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
+      f.seekg(0, std::ios::end);
+      const auto size = static_cast<std::streamoff>(f.tellg());
+      for (std::streamoff at = size / 3; at < size; at += size / 7) {  // bytes inside the datasets
+        f.seekg(at);
+        char c = 0;
+        f.get(c);
+        f.seekp(at);
+        f.put(static_cast<char>(c ^ 0x5a));
+      }
+    } else {
+      fs::resize_file(file, fs::file_size(file) / 2);
+    }
+    const Outcome o = bench(dir, args);
+    const Json again = parse(o);
+    std::printf("%s: %s", damage, o.err.c_str());
+    EXPECT_NE(o.err.find("warning"), std::string::npos) << o.err;
+    EXPECT_NE(o.err.find("cache"), std::string::npos) << o.err;
+    EXPECT_FALSE(again["cached"].boolean());
+    EXPECT_EQ(again["pour"]["steps"].number(), first["pour"]["steps"].number());
+    EXPECT_EQ(again["pour"]["time_s"].number(), first["pour"]["time_s"].number());
+    // ... and the re-poured pile is cached anew.
+    EXPECT_TRUE(parse(bench(dir, args))["cached"].boolean());
+  }
+}
+
+TEST(CliBench, BadOptionsExitTwoNamingOptionValueAndRule) {
+  TempDir dir("tapdem_bench");
+  struct Case {
+    std::string args, expect;
+  };
+  const std::vector<Case> cases = {
+      {"--grains 0", "--grains = 0: must be an integer in [1, 10^7]"},
+      {"--grains=-5", "--grains = -5: must be an integer in [1, 10^7]"},
+      {"--steps=-1", "--steps = -1: must be >= 1"},
+      {"--steps 0", "--steps = 0: must be >= 1"},
+      {"--threads=-2", "--threads = -2: must be >= 0"},
+      {"--device gpu", "--device = gpu: must be 'auto'"},
+      {"--amplitude=-0.001", "--amplitude = -0.001: must be > 0"},
+      {"--amplitude 1", "--amplitude = 1: must be <= container.height"},
+      {"--grains 100000", "--grains = 100000: the scene does not hold that many grains"},
+  };
+  for (const Case& c : cases) {
+    const Outcome o = bench(dir, "'" + kCi + "' " + c.args + cache_opt(dir));
+    EXPECT_EQ(o.rc, 2) << c.args << "\n" << o.err;
+    EXPECT_NE(o.err.find(c.expect), std::string::npos) << c.args << " gave: " << o.err;
+    EXPECT_TRUE(o.out.empty()) << c.args;
+  }
+}
+
+TEST(CliBench, PhiOfDumpsMatchesTheBenchOwnFigure) {
+  TempDir dir("tapdem_bench");
+  const std::string prefix = (dir.path / "piles" / "t").string();
+  const Json j = parse(bench(dir, "'" + kCi + "' --grains 300 --steps 10 --json --dump-prefix '" + prefix + "'" +
+                                      cache_opt(dir)));
+  for (const char* f : {"-pour.dump", "-pile.data", "-insert.data"}) EXPECT_TRUE(fs::exists(prefix + f)) << f;
+  const Json p = parse(bench(dir, "'" + kCi + "' --json --phi-of '" + prefix + "-pour.dump'"));
+  const auto& frames = p["frames"].array();
+  ASSERT_EQ(frames.size(), 1u);
+  // The dump holds the positions to 17 digits, so the same region and the same phi.
+  EXPECT_DOUBLE_EQ(frames[0]["bulk"]["phi"].number(), j["phi_after_pour"].number());
+  EXPECT_DOUBLE_EQ(frames[0]["bulk"]["z_high"].number(), j["bulk_after_pour"]["z_high"].number());
+  EXPECT_EQ(frames[0]["bulk"]["grains"].number(), j["bulk_after_pour"]["grains"].number());
+}
+
+}  // namespace

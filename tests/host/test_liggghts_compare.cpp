@@ -1,0 +1,106 @@
+// tools/liggghts-compare at tiny sizes: tapdem and LIGGGHTS 3.8 side by side must produce one JSON
+// object with both codes' speeds and physics; skipped where LIGGGHTS or MPI is not installed.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <string>
+
+#include "test_support.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using tapdem::testing::run_shell;
+using tapdem::testing::TempDir;
+
+// The script's own few JSON needs: find "key": number after a path of keys, by plain search.
+double number_after(const std::string& json, const std::vector<std::string>& path) {
+  std::size_t at = 0;
+  for (const auto& k : path) {
+    at = json.find("\"" + k + "\":", at);
+    if (at == std::string::npos) return NAN;
+    at += k.size() + 3;
+  }
+  while (at < json.size() && json[at] == ' ') ++at;
+  if (json.compare(at, 4, "null") == 0) return NAN;
+  try {
+    return std::stod(json.substr(at));
+  } catch (...) {
+    return NAN;
+  }
+}
+
+bool peer_available(std::string& why) {
+  if (access("/usr/bin/liggghts", X_OK) != 0) return why = "/usr/bin/liggghts is not installed", false;
+  if (run_shell("command -v mpirun").rc != 0) return why = "mpirun is not on PATH", false;
+  if (run_shell("/usr/bin/python3 -c 'import numpy, matplotlib'").rc != 0)
+    return why = "/usr/bin/python3 lacks numpy or matplotlib", false;
+  return true;
+}
+
+// Shared between the tests (each runs in its own process): the cache is written atomically.
+std::string cache_dir() { return (fs::temp_directory_path() / "tapdem_liggghts_compare_cache").string(); }
+
+std::string compare(const TempDir& dir, const std::string& args) {
+  return "'" + std::string(TAPDEM_SOURCE_DIR) + "/tools/liggghts-compare' '" + std::string(TAPDEM_SOURCE_DIR) +
+         "/scenes/ci.toml' --tapdem '" + TAPDEM_BINARY + "' --cache '" + cache_dir() + "' --out '" + dir.str() +
+         "' --json " + args + " 2>/dev/null";
+}
+
+// One rank: two ranks on a 300-grain pile spend most of their time communicating.
+TEST(LiggghtsCompare, PourAndSettledPileSideBySide) {
+  std::string why;
+  if (!peer_available(why)) GTEST_SKIP() << why;
+  TempDir dir("tapdem_lcmp");
+  const auto r = run_shell(compare(dir, "--grains 300 --steps 200 --np 1"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  const std::string& j = r.out;
+  const double t = number_after(j, {"steady", "tapdem", "particle_steps_per_s"});
+  const double l = number_after(j, {"steady", "liggghts", "particle_steps_per_s"});
+  const double ratio = number_after(j, {"steady", "ratio_tapdem_over_liggghts"});
+  std::printf("settled pile: tapdem %.3g, LIGGGHTS %.3g particle-steps/s, ratio %.3g\n", t, l, ratio);
+  EXPECT_GT(t, 0);
+  EXPECT_GT(l, 0);
+  EXPECT_NEAR(ratio, t / l, 1e-9 * ratio);
+  EXPECT_EQ(number_after(j, {"skin", "tapdem"}), number_after(j, {"skin", "liggghts"}));
+  EXPECT_EQ(number_after(j, {"n_particles"}), 300);
+  const double pt = number_after(j, {"phi_after_pour", "tapdem"}), pl = number_after(j, {"phi_after_pour", "liggghts"});
+  std::printf("bulk phi after the pour: tapdem %.4f, LIGGGHTS %.4f (expected within 0.03 of each other)\n", pt, pl);
+  EXPECT_GE(pt, 0.5);
+  EXPECT_LE(pt, 0.7);
+  EXPECT_GE(pl, 0.5);
+  EXPECT_LE(pl, 0.7);
+  EXPECT_LT(std::fabs(pt - pl), 0.03);
+  for (const char* f : {"in.pour", "in.bench", "silo.stl", "log.bench", "tapdem-pile.data", "liggghts-pour.dump"})
+    EXPECT_TRUE(fs::exists(dir.path / f)) << f;
+}
+
+TEST(LiggghtsCompare, TapKineticEnergyTracesAndSpeeds) {
+  std::string why;
+  if (!peer_available(why)) GTEST_SKIP() << why;
+  TempDir dir("tapdem_lcmp");
+  const auto r = run_shell(compare(dir, "--grains 300 --steps 100 --tap --amplitude 0.0005 --np 1 --no-pour"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  const std::string& j = r.out;
+  const double ratio = number_after(j, {"tap", "ratio_tapdem_over_liggghts"});
+  const double diff = number_after(j, {"tap", "ke", "max_abs_diff_over_peak"});
+  const double pt = number_after(j, {"tap", "phi_after_tap", "tapdem"}), pl = number_after(j, {"tap", "phi_after_tap", "liggghts"});
+  std::printf("tap: speed ratio %.3g, max |dKE| / peak in flight %.3g, phi tapdem %.4f LIGGGHTS %.4f\n", ratio, diff, pt,
+              pl);
+  EXPECT_GT(ratio, 0);
+  EXPECT_GT(number_after(j, {"tap", "liggghts", "steps"}), 0);
+  EXPECT_GT(number_after(j, {"tap", "liggghts", "settle_time_s"}), M_PI / 133.68479376977842);
+  // Same pile, same launch: the traces must at least be of one order (docs/liggghts.md gives the
+  // measured difference and its cause).
+  EXPECT_GE(diff, 0);
+  EXPECT_LT(diff, 1.0);
+  EXPECT_GE(pt, 0.5);
+  EXPECT_LE(pt, 0.7);
+  EXPECT_GE(pl, 0.5);
+  EXPECT_LE(pl, 0.7);
+  EXPECT_TRUE(fs::exists(dir.path / "ke_tap.png"));
+}
+
+}  // namespace

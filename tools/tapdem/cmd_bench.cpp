@@ -1,0 +1,615 @@
+// `tapdem bench`: particle-steps per second of a scene's settled pile (steady steps and one whole
+// tap) with its bulk packing fraction, from a poured pile cached across calls; see docs/liggghts.md.
+#include <omp.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <array>
+#include <charconv>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "analysis/frame.hpp"
+#include "analysis/frame_io.hpp"
+#include "analysis/voronoi.hpp"
+#include "host/analyzer.hpp"
+#include "host/checkpoint.hpp"
+#include "host/errors.hpp"
+#include "host/pour.hpp"
+#include "host/protocol.hpp"
+#include "host/results.hpp"
+#include "host/runner.hpp"
+#include "host/scene.hpp"
+#include "host/system.hpp"
+#include "tools/tapdem/commands.hpp"
+
+namespace {
+
+using namespace tapdem;
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+// Bumped whenever the cache content or the pour it stands for changes meaning.
+constexpr const char* kCacheFormat = "tapdem-bench-pile 1";
+
+struct Options {
+  std::string scene;
+  std::vector<std::string> set;
+  std::int64_t grains = 0, steps = 1000, warmup = 10;
+  int threads = 0;
+  bool tap = false, json = false, no_cache = false, zero_history = false;
+  double amplitude = 0;
+  std::string cache, device = "auto", dump_prefix;
+  std::vector<std::string> phi_of;
+  CLI::Option *grains_opt = nullptr, *amplitude_opt = nullptr;
+};
+
+std::string json_number(double v) {
+  if (!std::isfinite(v)) return "null";
+  char buf[32];
+  const auto res = std::to_chars(buf, buf + sizeof buf, v);
+  return std::string(buf, res.ptr);
+}
+
+std::string json_string(const std::string& s) {
+  std::string out = "\"";
+  for (const char c : s) {
+    if (c == '"' || c == '\\') {
+      out += '\\';
+      out += c;
+    } else if (static_cast<unsigned char>(c) < 0x20) {
+      char b[8];
+      std::snprintf(b, sizeof b, "\\u%04x", c);
+      out += b;
+    } else {
+      out += c;
+    }
+  }
+  return out + "\"";
+}
+
+// ---- bulk packing fraction -------------------------------------------------------------------
+// The one definition of "bulk phi" that tapdem and the LIGGGHTS comparison share, from positions
+// only: the Voronoi phi of the grains whose centres lie at least 2 d above the floor, 1 d from the
+// side wall and 3 d below the free surface (d: the scene's mean diameter). The free surface is the
+// mean centre height of the M highest grains, M = round(pi R^2 / d^2) (about one monolayer), so a
+// single grain resting on top cannot move the region by a diameter.
+struct BulkPhi {
+  double phi = NAN, z_low = 0, z_high = 0, wall_band = 0, z_surface = 0;
+  int grains = 0;
+};
+
+BulkPhi bulk_phi(const analysis::Frame& f, double container_radius, double floor_z, double d) {
+  BulkPhi b;
+  if (f.size() == 0) return b;
+  std::vector<double> z(f.z);
+  const auto m = static_cast<std::size_t>(std::clamp<double>(
+      std::round(kPi * container_radius * container_radius / (d * d)), 1.0, static_cast<double>(z.size())));
+  std::nth_element(z.begin(), z.begin() + static_cast<std::ptrdiff_t>(m - 1), z.end(), std::greater<>());
+  double top = 0;
+  for (std::size_t k = 0; k < m; ++k) top += z[k];
+  b.z_surface = top / static_cast<double>(m);
+  b.z_low = floor_z + 2 * d;
+  b.z_high = b.z_surface - 3 * d;
+  b.wall_band = d;
+  if (!(b.z_high > b.z_low)) return b;  // a pile too shallow to have a bulk
+  const analysis::LayerSpec spec{.z_min = b.z_low, .z_max = b.z_high, .n = 1, .wall_band = b.wall_band};
+  const auto r = analysis::analyse_layers(f, spec, container_radius, floor_z);
+  b.phi = r.grains_region > 0 ? r.phi_region : NAN;
+  b.grains = r.grains_region;
+  return b;
+}
+
+std::string bulk_json(const BulkPhi& b) {
+  return "{\"phi\": " + json_number(b.phi) + ", \"grains\": " + std::to_string(b.grains) +
+         ", \"z_low\": " + json_number(b.z_low) + ", \"z_high\": " + json_number(b.z_high) +
+         ", \"wall_band\": " + json_number(b.wall_band) + ", \"z_surface\": " + json_number(b.z_surface) + "}";
+}
+
+// ---- the pour cache ----------------------------------------------------------------------------
+std::uint64_t fnv1a(const std::string& s) {
+  std::uint64_t h = 14695981039346656037ull;
+  for (const unsigned char c : s) {
+    h ^= c;
+    h *= 1099511628211ull;
+  }
+  return h;
+}
+
+bool engine_uses_device(const Scene& s) {
+#if TAPDEM_OFFLOAD
+  return s.use_device && omp_get_num_devices() > 0;
+#else
+  (void)s;
+  return false;
+#endif
+}
+
+// Everything the poured pile depends on. Provenance (where the file was read from, which --set
+// spelled a value) is left out: two spellings of one scene pour the same pile. The device is in
+// because GPU arithmetic need not match the host's bit for bit.
+std::string cache_key(const Scene& scene, std::uint64_t seed) {
+  Scene s = scene;
+  s.source.clear();
+  s.overrides.clear();
+  std::ostringstream k;
+  k << kCacheFormat << "\ntapdem " << TAPDEM_VERSION << "\nsizeof(real) " << sizeof(real) << "\nseed " << seed
+    << "\ndevice " << (engine_uses_device(scene) ? "gpu" : "host") << "\n"
+    << effective_scene_toml(s);
+  return k.str();
+}
+
+std::string default_cache_dir() {
+  if (const char* x = std::getenv("XDG_CACHE_HOME"); x && *x) return std::string(x) + "/tapdem";
+  if (const char* h = std::getenv("HOME"); h && *h) return std::string(h) + "/.cache/tapdem";
+  return (fs::temp_directory_path() / "tapdem-cache").string();
+}
+
+struct Pile {
+  std::unique_ptr<System> sys;
+  SettleResult pour;
+  double pour_wall_s = 0;
+  bool cached = false;
+  std::string cache_file;
+};
+
+// An engine of the pile's shape (same grains, same kernel instance), to restore the cached state into.
+std::unique_ptr<System> placeholder(const Scene& scene, std::uint64_t seed) {
+  const auto d = draw_diameters(scene, seed);
+  return std::make_unique<System>(engine_config(scene),
+                                  lattice_column(d, 0.5 * scene.container_diameter, 0.0, max_diameter(scene) * 1.01, 1));
+}
+
+bool load_cached(const Scene& scene, std::uint64_t seed, const std::string& key, Pile& p) {
+  std::error_code ec;
+  if (!fs::exists(p.cache_file, ec)) return false;
+  try {
+    Checkpoint c = read_checkpoint(p.cache_file);
+    if (c.strings["key"] != key)
+      throw IoError(p.cache_file + ": holds a different scene (hash collision or foreign file)");
+    const auto& r = c.reals.at("pour");
+    const auto& i = c.ints.at("pour");
+    if (r.size() != 4 || i.size() != 2) throw IoError(p.cache_file + ": 'pour' entries have the wrong size");
+    auto sys = placeholder(scene, seed);
+    sys->restore(c.engine);
+    p.pour.time = r[0];
+    p.pour.ke_trans = r[1];
+    p.pour.ke_rot = r[2];
+    p.pour_wall_s = r[3];
+    p.pour.settled = i[0] != 0;
+    p.pour.steps = i[1];
+    p.sys = std::move(sys);
+    p.cached = true;
+    return true;
+  } catch (const std::exception& e) {
+    std::cerr << "tapdem bench: warning: ignoring the damaged cache file (" << e.what() << "); pouring again\n";
+    fs::remove(p.cache_file, ec);
+    return false;
+  }
+}
+
+// Written to a private directory first and renamed into place, so a reader never sees half a file
+// and two benches of one scene cannot collide. The cache only saves time: failures are warnings.
+void store_cached(const std::string& key, Pile& p) {
+  const fs::path dir = fs::path(p.cache_file).parent_path();
+  const fs::path tmp = dir / (".tmp-" + fs::path(p.cache_file).stem().string() + "-" + std::to_string(getpid()));
+  std::error_code ec;
+  try {
+    fs::create_directories(tmp, ec);
+    if (ec) throw IoError(tmp.string() + ": cannot create (" + ec.message() + ")");
+    Checkpoint c;
+    c.engine = p.sys->snapshot();
+    c.strings["key"] = key;
+    c.reals["pour"] = {p.pour.time, p.pour.ke_trans, p.pour.ke_rot, p.pour_wall_s};
+    c.ints["pour"] = {p.pour.settled ? 1 : 0, p.pour.steps};
+    write_checkpoint(tmp.string(), c);
+    fs::rename(checkpoint_path(tmp.string(), 0), p.cache_file, ec);
+    if (ec) throw IoError(p.cache_file + ": cannot rename into place (" + ec.message() + ")");
+  } catch (const std::exception& e) {
+    std::cerr << "tapdem bench: warning: the pile was not cached (" << e.what() << ")\n";
+  }
+  fs::remove_all(tmp, ec);
+}
+
+Pile prepare_pile(const Scene& scene, const Options& o) {
+  const std::uint64_t seed = derive_seed(scene.seed, 0);
+  const std::string key = cache_key(scene, seed);
+  Pile p;
+  if (!o.no_cache) {
+    const std::string dir = o.cache.empty() ? default_cache_dir() : o.cache;
+    char name[40];
+    std::snprintf(name, sizeof name, "pile-%016llx.h5", static_cast<unsigned long long>(fnv1a(key)));
+    p.cache_file = (fs::path(dir) / name).string();
+    std::error_code ec;
+    fs::create_directories(dir, ec);
+    if (load_cached(scene, seed, key, p)) return p;
+  }
+  const auto t0 = Clock::now();
+  p.sys = pour_pile(scene, seed, &p.pour);
+  p.pour_wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+  if (!p.pour.settled)
+    std::cerr << "tapdem bench: warning: the pour did not settle within pour.settle.max_time = "
+              << format_value(scene.pour_settle.max_time) << " s (translational KE " << format_value(p.pour.ke_trans)
+              << " J)\n";
+  if (!o.no_cache) store_cached(key, p);
+  return p;
+}
+
+// ---- LAMMPS files for the peer ----------------------------------------------------------------
+// The box the peer needs: the silo with a diameter's margin, room for the tap's lift above the rim.
+struct Box {
+  double lo[3], hi[3];
+};
+
+Box peer_box(const Scene& s, double amplitude) {
+  const double m = 2 * max_diameter(s), r = 0.5 * s.container_diameter + m;
+  return {{-r, -r, -m}, {r, r, s.container_height + amplitude + m}};
+}
+
+// Ids are 1-based in LAMMPS; 17 significant digits read back to the same doubles.
+void write_dump(const std::string& path, const analysis::Frame& f, std::int64_t step, const Box& b) {
+  std::string out;
+  char line[512];
+  std::snprintf(line, sizeof line,
+                "ITEM: TIMESTEP\n%lld\nITEM: NUMBER OF ATOMS\n%zu\nITEM: BOX BOUNDS ff ff ff\n"
+                "%.17g %.17g\n%.17g %.17g\n%.17g %.17g\nITEM: ATOMS id type x y z vx vy vz radius\n",
+                static_cast<long long>(step), f.size(), b.lo[0], b.hi[0], b.lo[1], b.hi[1], b.lo[2], b.hi[2]);
+  out += line;
+  for (std::size_t i = 0; i < f.size(); ++i) {
+    std::snprintf(line, sizeof line, "%d 1 %.17g %.17g %.17g %.17g %.17g %.17g %.17g\n", f.id[i] + 1, f.x[i], f.y[i],
+                  f.z[i], f.vx.empty() ? 0.0 : f.vx[i], f.vy.empty() ? 0.0 : f.vy[i], f.vz.empty() ? 0.0 : f.vz[i],
+                  f.radius[i]);
+    out += line;
+  }
+  write_text_atomically(path, out);
+}
+
+// atom_style sphere: "id type diameter density x y z", Velocities "id vx vy vz wx wy wz". Type 2
+// is the walls' material (the mesh), so the data file declares two atom types.
+void write_data(const std::string& path, const GrainSet& g, double density, const Box& b, const std::string& what) {
+  std::string out = "LAMMPS data file: " + what + "\n\n";
+  char line[512];
+  std::snprintf(line, sizeof line, "%zu atoms\n2 atom types\n\n%.17g %.17g xlo xhi\n%.17g %.17g ylo yhi\n%.17g %.17g zlo zhi\n\nAtoms\n\n",
+                g.size(), b.lo[0], b.hi[0], b.lo[1], b.hi[1], b.lo[2], b.hi[2]);
+  out += line;
+  for (std::size_t i = 0; i < g.size(); ++i) {
+    std::snprintf(line, sizeof line, "%d 1 %.17g %.17g %.17g %.17g %.17g\n", (g.id.empty() ? int(i) : g.id[i]) + 1,
+                  2 * g.radius[i], density, g.x[i], g.y[i], g.z[i]);
+    out += line;
+  }
+  out += "\nVelocities\n\n";
+  auto at = [](const std::vector<double>& v, std::size_t i) { return v.empty() ? 0.0 : v[i]; };
+  for (std::size_t i = 0; i < g.size(); ++i) {
+    std::snprintf(line, sizeof line, "%d %.17g %.17g %.17g %.17g %.17g %.17g\n", (g.id.empty() ? int(i) : g.id[i]) + 1,
+                  at(g.vx, i), at(g.vy, i), at(g.vz, i), at(g.wx, i), at(g.wy, i), at(g.wz, i));
+    out += line;
+  }
+  write_text_atomically(path, out);
+}
+
+GrainSet grains_of(System& sys) {
+  sys.sync_to_host();
+  GrainSet g;
+  auto cp = [](const std::vector<real>& v) { return std::vector<double>(v.begin(), v.end()); };
+  g.x = cp(sys.x()), g.y = cp(sys.y()), g.z = cp(sys.z()), g.radius = cp(sys.radius());
+  g.vx = cp(sys.vx()), g.vy = cp(sys.vy()), g.vz = cp(sys.vz());
+  g.wx = cp(sys.wx()), g.wy = cp(sys.wy()), g.wz = cp(sys.wz());
+  g.id.assign(sys.id().begin(), sys.id().begin() + sys.size());
+  return g;
+}
+
+// The grains pour_pile inserts for `seed`, for a peer to pour from the same start. This repeats
+// pour_pile's three set-up lines (host/runner.cpp); a host function returning the insertion
+// would remove the copy.
+GrainSet pour_insertion(const Scene& scene, std::uint64_t seed) {
+  InsertionRegion reg;
+  reg.container_radius = pour_radius(scene) + 0.5 * max_diameter(scene);
+  reg.z_low = scene.pour_z_min;
+  reg.z_high = pour_z_top(scene);
+  return random_insertion(draw_diameters(scene, seed), reg, scene.container_height, seed ^ 0x5EEDull);
+}
+
+// ---- measurement ------------------------------------------------------------------------------
+double rss_bytes() {
+  std::ifstream f("/proc/self/status");
+  std::string line;
+  while (std::getline(f, line))
+    if (line.rfind("VmRSS:", 0) == 0) return 1024.0 * std::atof(line.c_str() + 6);
+  return NAN;
+}
+
+// Bytes of the state System::snapshot shows, at this build's element sizes (System has no accessor
+// for its buffers; the second neighbor buffer, scratch and cell arrays are not in the snapshot).
+double snapshot_bytes(const System::Snapshot& s) {
+  double b = 0;
+  for (const auto& [name, v] : s.reals) {
+    const bool dbl = name.rfind("work_", 0) == 0 || name.rfind("power_", 0) == 0 || name == "clock";
+    b += static_cast<double>(v.size()) * (dbl ? sizeof(double) : sizeof(real));
+  }
+  for (const auto& [name, v] : s.ints)
+    b += static_cast<double>(v.size()) * (name == "counters" ? sizeof(std::int64_t) : sizeof(index_t));
+  return b;
+}
+
+struct Segment {
+  std::int64_t steps = 0, rebuilds = 0;
+  double wall_s = 0;
+  double rate(std::int64_t n) const { return wall_s > 0 ? static_cast<double>(n) * steps / wall_s : NAN; }
+  double rebuild_fraction() const { return steps > 0 ? static_cast<double>(rebuilds) / steps : NAN; }
+};
+
+void check_options(const Options& o) {
+  if (o.grains_opt->count() > 0 && !(o.grains >= 1 && o.grains <= 10000000))
+    throw InputError("--grains = " + std::to_string(o.grains) + ": must be an integer in [1, 10^7] (grain count)");
+  if (o.steps < 1) throw InputError("--steps = " + std::to_string(o.steps) + ": must be >= 1 (timed steps)");
+  if (o.warmup < 0) throw InputError("--warmup = " + std::to_string(o.warmup) + ": must be >= 0 (untimed steps)");
+  if (o.threads < 0) throw InputError("--threads = " + std::to_string(o.threads) + ": must be >= 0 (0: all cores)");
+  if (o.device != "auto" && o.device != "host")
+    throw InputError("--device = " + o.device + ": must be 'auto' (GPU when present) or 'host'");
+  if (o.amplitude_opt->count() > 0 && !(std::isfinite(o.amplitude) && o.amplitude > 0))
+    throw InputError("--amplitude = " + format_value(o.amplitude) + ": must be > 0 (m)");
+}
+
+Scene load(const Options& o) {
+  std::vector<std::string> ov = o.set;
+  if (o.grains_opt->count() > 0) ov.push_back("grains.count=" + std::to_string(o.grains));
+  Scene s;
+  try {
+    s = load_scene(o.scene, ov);
+  } catch (const InputError& e) {
+    if (o.grains_opt->count() == 0) throw;
+    load_scene(o.scene, o.set);  // the scene itself is bad: report that, without --grains
+    throw InputError("--grains = " + std::to_string(o.grains) + ": the scene does not hold that many grains: " +
+                     e.what());
+  }
+  if (o.device == "host") s.use_device = false;
+  if (o.amplitude_opt->count() > 0 && !(o.amplitude <= s.container_height))
+    throw InputError("--amplitude = " + format_value(o.amplitude) + ": must be <= container.height = " +
+                     format_value(s.container_height) + " m");
+  return s;
+}
+
+int phi_only(const Scene& s, const Options& o) {
+  const double d = mean_diameter(s), r = 0.5 * s.container_diameter;
+  std::string out = "{\"frames\": [";
+  for (std::size_t k = 0; k < o.phi_of.size(); ++k) {
+    analysis::Frame f;
+    try {
+      f = analysis::read_frame(o.phi_of[k]);
+    } catch (const analysis::FrameInputError& e) {
+      throw InputError("--phi-of = " + o.phi_of[k] + ": " + e.what());
+    } catch (const std::runtime_error& e) {
+      throw IoError("--phi-of = " + o.phi_of[k] + ": " + e.what());
+    }
+    // Dumps know no silo: the scene's radius, and the floor at rest at z = 0.
+    const BulkPhi b = bulk_phi(f, r, f.container_radius > 0 ? f.floor_z : 0.0, d);
+    if (o.json) {
+      out += (k ? ", " : "") + std::string("{\"frame\": ") + json_string(o.phi_of[k]) + ", \"bulk\": " + bulk_json(b) + "}";
+    } else {
+      std::printf("%s: bulk phi %.6f over %d grains (z %.6g..%.6g m, wall band %.6g m)\n", o.phi_of[k].c_str(), b.phi,
+                  b.grains, b.z_low, b.z_high, b.wall_band);
+    }
+  }
+  if (o.json) std::cout << out << "]}" << std::endl;
+  return kExitOk;
+}
+
+int bench(const Options& o) {
+  check_options(o);
+  Scene scene = load(o);
+  if (!o.phi_of.empty()) return phi_only(scene, o);
+  if (o.threads > 0) omp_set_num_threads(o.threads);
+  const auto schedule = build_schedule(scene);
+  const double amplitude =
+      o.amplitude_opt->count() > 0 ? o.amplitude : (schedule.empty() ? 0.002 : schedule.front().amplitude);
+  if (o.tap && schedule.empty())
+    throw InputError("--tap: the scene has no taps ([[protocol.leg]] is empty), so its engine was built with "
+                     "static walls; add a leg to tap it");
+  const double d = mean_diameter(scene), radius = 0.5 * scene.container_diameter;
+  const std::int64_t n = scene.count;
+  const Box box = peer_box(scene, amplitude);
+  const std::uint64_t seed = derive_seed(scene.seed, 0);
+
+  const double rss0 = rss_bytes();
+  Pile pile = prepare_pile(scene, o);
+  std::unique_ptr<System> sys = std::move(pile.sys);
+  const double pour_dt = scene.dt > 0 ? scene.dt
+                                      : derive_time_step(min_diameter(scene) / 2, max_diameter(scene) / 2, scene.grain,
+                                                         scene.wall, impact_speed_bound(scene)).dt;
+  // A tap stronger than the scene's own needs the step its launch speed allows.
+  bool dt_lowered = false;
+  if (o.tap && scene.dt == 0) {
+    const TimeStep ts = derive_time_step(min_diameter(scene) / 2, max_diameter(scene) / 2, scene.grain, scene.wall,
+                                         std::max(2 * amplitude * scene.omega, 0.1));
+    if (ts.dt < sys->dt()) {
+      sys->set_time_step(ts.dt);
+      dt_lowered = true;
+    }
+  }
+  const analysis::Frame poured = make_frame(*sys);
+  const BulkPhi phi_pour = bulk_phi(poured, radius, poured.floor_z, d);
+  if (!o.dump_prefix.empty()) {
+    fs::path parent = fs::path(o.dump_prefix).parent_path();
+    std::error_code ec;
+    if (!parent.empty()) fs::create_directories(parent, ec);
+    write_dump(o.dump_prefix + "-pour.dump", poured, 0, box);
+    write_data(o.dump_prefix + "-pile.data", grains_of(*sys), scene.grain.density, box,
+               "tapdem settled pile of scene " + scene.name + ", the start of the timed steps");
+    write_data(o.dump_prefix + "-insert.data", pour_insertion(scene, seed), scene.grain.density, box,
+               "tapdem pour insertion of scene " + scene.name);
+  }
+  if (o.zero_history) {
+    // What a peer reading the pile from a data file starts from: same grains, no contact history.
+    const double dt = sys->dt();
+    const GrainSet g = grains_of(*sys);
+    sys.reset();
+    sys = std::make_unique<System>(engine_config(scene), g);
+    sys->set_time_step(dt);
+  }
+  const double snap_bytes = snapshot_bytes(sys->snapshot());
+
+  sys->run(o.warmup);
+  Segment steady;
+  {
+    const std::int64_t r0 = sys->stats().rebuilds, s0 = sys->stats().steps;
+    const auto t0 = Clock::now();
+    sys->run(o.steps);
+    steady.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+    steady.steps = sys->stats().steps - s0;
+    steady.rebuilds = sys->stats().rebuilds - r0;
+  }
+  const double rss1 = rss_bytes();
+
+  Segment tap;
+  SettleResult settled;
+  std::vector<std::array<double, 3>> trace;
+  BulkPhi phi_tap;
+  if (o.tap) {
+    System& s = *sys;
+    const std::int64_t r0 = s.stats().rebuilds;
+    const auto t0 = Clock::now();
+    s.start_tap(amplitude, scene.omega);
+    settled = settle_pile(s, scene, scene.settle, true, 1e-4, [&](double t) {
+      double kt, kr;
+      s.kinetic_energy(kt, kr);
+      trace.push_back({t, kt, kr});
+    });
+    tap.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+    tap.steps = settled.steps;
+    tap.rebuilds = s.stats().rebuilds - r0;
+    const analysis::Frame f = make_frame(s);
+    phi_tap = bulk_phi(f, radius, f.floor_z, d);
+    if (!o.dump_prefix.empty()) write_dump(o.dump_prefix + "-tap.dump", f, s.stats().steps, box);
+    if (!settled.settled)
+      std::cerr << "tapdem bench: warning: the tap reached settle.max_time = " << format_value(scene.settle.max_time)
+                << " s before the pile was static\n";
+  }
+
+  const double skin = scene.skin > 0 ? scene.skin : 0.25 * max_diameter(scene);
+  const int threads = omp_get_max_threads();
+  const bool device = sys->on_device();
+  const int threads_used = device ? 0 : (n >= EngineConfig{}.parallel_min_grains ? threads : 1);
+  const char* real_name = sizeof(real) == sizeof(double) ? "double" : "float";
+  const double mem = snap_bytes / static_cast<double>(n);
+  const double rss = (rss1 - rss0) / static_cast<double>(n);
+  const double threshold = settle_threshold_total(scene, scene.settle);
+  const double pour_threshold = settle_threshold_total(scene, scene.pour_settle);
+
+  if (o.json) {
+    auto settle_json = [](const Settle& c, double thr) {
+      return "{\"threshold_J\": " + json_number(thr) + ", \"check_interval\": " + json_number(c.check_interval) +
+             ", \"consecutive\": " + std::to_string(c.consecutive) + ", \"max_time\": " + json_number(c.max_time) + "}";
+    };
+    std::string j = "{";
+    j += "\"scene\": " + json_string(scene.name);
+    j += ", \"n_particles\": " + std::to_string(n);
+    j += ", \"steps\": " + std::to_string(steady.steps);
+    j += ", \"warmup_steps\": " + std::to_string(o.warmup);
+    j += ", \"wall_s\": " + json_number(steady.wall_s);
+    j += ", \"particle_steps_per_s\": " + json_number(steady.rate(n));
+    j += ", \"rebuild_fraction\": " + json_number(steady.rebuild_fraction());
+    j += ", \"dt\": " + json_number(sys->dt());
+    j += ", \"dt_lowered_for_amplitude\": " + std::string(dt_lowered ? "true" : "false");
+    j += ", \"pour_dt\": " + json_number(pour_dt);
+    j += ", \"skin\": " + json_number(skin);
+    j += ", \"threads\": " + std::to_string(threads);
+    j += ", \"threads_used\": " + std::to_string(threads_used);
+    j += ", \"device\": " + json_string(device ? "gpu" : "host");
+    j += ", \"real\": " + json_string(real_name);
+    j += ", \"liggghts_tangential\": " + std::string(scene.liggghts_tangential ? "true" : "false");
+    j += ", \"zero_history\": " + std::string(o.zero_history ? "true" : "false");
+    j += ", \"memory_bytes_per_grain\": " + json_number(mem);
+    j += ", \"memory_method\": " +
+         json_string("System::snapshot sizes at this build's element sizes (excludes the second neighbor buffer, "
+                     "scratch and cell arrays; System has no buffer accessor)");
+    j += ", \"rss_delta_bytes_per_grain\": " + json_number(rss);
+    j += ", \"cached\": " + std::string(pile.cached ? "true" : "false");
+    j += ", \"cache_file\": " + (pile.cache_file.empty() ? std::string("null") : json_string(pile.cache_file));
+    j += ", \"pour\": {\"settled\": " + std::string(pile.pour.settled ? "true" : "false") +
+         ", \"time_s\": " + json_number(pile.pour.time) + ", \"steps\": " + std::to_string(pile.pour.steps) +
+         ", \"wall_s\": " + json_number(pile.pour_wall_s) + ", \"ke_trans_J\": " + json_number(pile.pour.ke_trans) +
+         ", \"settle\": " + settle_json(scene.pour_settle, pour_threshold) + "}";
+    j += ", \"phi_after_pour\": " + json_number(phi_pour.phi);
+    j += ", \"bulk_after_pour\": " + bulk_json(phi_pour);
+    j += ", \"container\": {\"radius\": " + json_number(radius) + ", \"height\": " +
+         json_number(scene.container_height) + "}";
+    j += ", \"amplitude\": " + json_number(amplitude);
+    j += ", \"omega\": " + json_number(scene.omega);
+    j += ", \"settle\": " + settle_json(scene.settle, threshold);
+    if (o.tap) {
+      j += ", \"tap\": {\"amplitude\": " + json_number(amplitude) + ", \"steps\": " + std::to_string(tap.steps) +
+           ", \"wall_s\": " + json_number(tap.wall_s) + ", \"particle_steps_per_s\": " + json_number(tap.rate(n)) +
+           ", \"settle_time_s\": " + json_number(settled.time) +
+           ", \"settled\": " + std::string(settled.settled ? "true" : "false") +
+           ", \"rebuild_fraction\": " + json_number(tap.rebuild_fraction()) +
+           ", \"phi_after_tap\": " + json_number(phi_tap.phi) + ", \"bulk_after_tap\": " + bulk_json(phi_tap) +
+           ", \"ke_trace\": [";
+      for (std::size_t k = 0; k < trace.size(); ++k)
+        j += (k ? ", [" : "[") + json_number(trace[k][0]) + ", " + json_number(trace[k][1]) + ", " +
+             json_number(trace[k][2]) + "]";
+      j += "]}";
+    }
+    j += "}";
+    std::cout << j << std::endl;
+    return kExitOk;
+  }
+  std::printf("tapdem bench: scene %s, %lld grains, %s, %s, %d thread(s) (%d used by the engine)\n", scene.name.c_str(),
+              static_cast<long long>(n), real_name, device ? "GPU" : "host", threads, threads_used);
+  std::printf("pile: %s, poured in %.4g s simulated (%lld steps, %.3g s wall), bulk phi %.5f over %d grains\n",
+              pile.cached ? "cached" : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
+              pile.pour_wall_s, phi_pour.phi, phi_pour.grains);
+  std::printf("dt %.6g s%s, skin %.6g m, memory %.0f B/grain (snapshot state), RSS growth %.0f B/grain\n", sys->dt(),
+              dt_lowered ? " (lowered for --amplitude)" : "", skin, mem, rss);
+  std::printf("%-28s %10s %10s %16s %10s\n", "segment", "steps", "wall/s", "particle-steps/s", "rebuilds");
+  std::printf("%-28s %10lld %10.4g %16.4g %10.4f\n", "settled pile", static_cast<long long>(steady.steps), steady.wall_s,
+              steady.rate(n), steady.rebuild_fraction());
+  if (o.tap) {
+    char label[64];
+    std::snprintf(label, sizeof label, "tap A = %.4g m", amplitude);
+    std::printf("%-28s %10lld %10.4g %16.4g %10.4f\n", label, static_cast<long long>(tap.steps), tap.wall_s,
+                tap.rate(n), tap.rebuild_fraction());
+    std::printf("tap: %s after %.4g s, bulk phi %.5f over %d grains\n", settled.settled ? "settled" : "NOT settled",
+                settled.time, phi_tap.phi, phi_tap.grains);
+  }
+  std::fflush(stdout);
+  return kExitOk;
+}
+
+tapdem::cli::Registration reg(
+    "bench", "Particle-steps per second of a scene's settled pile and one whole tap (pour cached)", 70,
+    [](CLI::App& sub) {
+      auto o = std::make_shared<Options>();
+      sub.add_option("SCENE", o->scene, "scene file (TOML)")->required();
+      sub.add_option("--set", o->set, "override a scene key, KEY=VALUE (repeatable)");
+      o->grains_opt = sub.add_option("--grains", o->grains, "grain count (overrides grains.count; same silo)");
+      sub.add_option("--steps", o->steps, "timed steps of the settled pile")->capture_default_str();
+      sub.add_option("--warmup", o->warmup, "untimed steps before them")->capture_default_str();
+      sub.add_option("--threads", o->threads, "OpenMP threads (0: OpenMP default)")->capture_default_str();
+      sub.add_flag("--tap", o->tap, "then time one whole tap, from launch until settled");
+      o->amplitude_opt = sub.add_option("--amplitude", o->amplitude,
+                                        "tap amplitude (m); default: the scene's first tap, or 0.002 m");
+      sub.add_flag("--json", o->json, "print one JSON object instead of the table");
+      sub.add_option("--cache", o->cache, "pour cache directory (default $XDG_CACHE_HOME/tapdem or ~/.cache/tapdem)");
+      sub.add_flag("--no-cache", o->no_cache, "pour afresh and store nothing");
+      sub.add_option("--device", o->device, "auto: the GPU when the build and machine have one; host: never")
+          ->capture_default_str();
+      sub.add_option("--dump-prefix", o->dump_prefix,
+                     "write P-pour.dump, P-tap.dump (LAMMPS dumps), P-pile.data and P-insert.data (LAMMPS data)");
+      sub.add_flag("--zero-history", o->zero_history,
+                   "time the pile restarted from its positions and velocities with no contact history, as a "
+                   "LAMMPS/LIGGGHTS run reading P-pile.data starts");
+      sub.add_option("--phi-of", o->phi_of,
+                     "only print the bulk phi of these frames (dump or HDF5; repeatable), with the scene's silo");
+      return std::function<int()>([o] { return bench(*o); });
+    });
+
+}  // namespace

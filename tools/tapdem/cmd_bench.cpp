@@ -45,7 +45,7 @@ struct Options {
   std::string scene;
   std::vector<std::string> set;
   std::int64_t grains = 0, steps = 1000, warmup = 10;
-  int threads = 0;
+  int threads = 0, piles = 1;
   bool tap = false, json = false, no_cache = false, zero_history = false;
   double amplitude = 0;
   std::string cache, device = "auto", dump_prefix;
@@ -351,6 +351,9 @@ void check_options(const Options& o) {
   if (o.grains_opt->count() > 0 && !(o.grains >= 1 && o.grains <= 10000000))
     throw InputError("--grains = " + std::to_string(o.grains) + ": must be an integer in [1, 10^7] (grain count)");
   if (o.steps < 1) throw InputError("--steps = " + std::to_string(o.steps) + ": must be >= 1 (timed steps)");
+  if (o.piles < 1 || o.piles > kMaxPiles)
+    throw InputError("--piles = " + std::to_string(o.piles) + ": must be in [1, " + std::to_string(kMaxPiles) +
+                     "] (copies of the pile in one batched engine)");
   if (o.warmup < 0) throw InputError("--warmup = " + std::to_string(o.warmup) + ": must be >= 0 (untimed steps)");
   if (o.threads < 0) throw InputError("--threads = " + std::to_string(o.threads) + ": must be >= 0 (0: all cores)");
   if (o.device != "auto" && o.device != "host")
@@ -415,7 +418,7 @@ int bench(const Options& o) {
     throw InputError("--tap: the scene has no taps ([[protocol.leg]] is empty), so its engine was built with "
                      "static walls; add a leg to tap it");
   const double d = mean_diameter(scene), radius = 0.5 * scene.container_diameter;
-  const std::int64_t n = scene.count;
+  std::int64_t n = scene.count;
   const Box box = peer_box(scene, amplitude);
   const std::uint64_t seed = derive_seed(scene.seed, 0);
 
@@ -454,6 +457,12 @@ int bench(const Options& o) {
     sys.reset();
     sys = std::make_unique<System>(engine_config(scene), g);
     sys->set_time_step(dt);
+  }
+  if (o.piles > 1) {
+    // A batched ensemble of copies of this pile: one engine, one launch per step for all of them.
+    const std::vector<System*> same(static_cast<std::size_t>(o.piles), sys.get());
+    sys = System::batch(same);
+    n = sys->size();
   }
   const double snap_bytes = snapshot_bytes(sys->snapshot());
 
@@ -512,6 +521,7 @@ int bench(const Options& o) {
     std::string j = "{";
     j += "\"scene\": " + json_string(scene.name);
     j += ", \"n_particles\": " + std::to_string(n);
+    j += ", \"piles\": " + std::to_string(o.piles);
     j += ", \"steps\": " + std::to_string(steady.steps);
     j += ", \"warmup_steps\": " + std::to_string(o.warmup);
     j += ", \"wall_s\": " + json_number(steady.wall_s);
@@ -595,6 +605,8 @@ tapdem::cli::Registration reg(
       sub.add_option("--warmup", o->warmup, "untimed steps before them")->capture_default_str();
       sub.add_option("--threads", o->threads, "OpenMP threads (0: OpenMP default)")->capture_default_str();
       sub.add_flag("--tap", o->tap, "then time one whole tap, from launch until settled");
+      sub.add_option("--piles", o->piles, "time R copies of the pile batched in one engine (n_particles counts all)")
+          ->capture_default_str();
       o->amplitude_opt = sub.add_option("--amplitude", o->amplitude,
                                         "tap amplitude (m); default: the scene's first tap, or 0.002 m");
       sub.add_flag("--json", o->json, "print one JSON object instead of the table");

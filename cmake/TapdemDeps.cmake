@@ -5,6 +5,11 @@ find_package(HDF5 REQUIRED COMPONENTS C)
 find_package(tomlplusplus 3 REQUIRED)
 find_package(CLI11 2 REQUIRED CONFIG)
 find_package(Threads REQUIRED)
+# Optional: MPI for `tapdem sweep run` under mpirun (Debian: libopenmpi-dev); linked into tapdem only.
+option(TAPDEM_WITH_MPI "Link MPI into the tapdem executable when found" ON)
+if(TAPDEM_WITH_MPI)
+  find_package(MPI COMPONENTS C)
+endif()
 
 # Voro++ ships neither a CMake config nor a pkg-config file.
 find_path(VORO_INCLUDE_DIR voro++/voro++.hh REQUIRED)

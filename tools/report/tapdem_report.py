@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 # The figures of Gago & Boettcher (Figs. 1-5) drawn from a tapdem analysis.h5, as PNG and PDF, with
 # index.md. Self-contained (h5py, numpy, matplotlib); `tapdem report` runs it. Layout: docs/analysis.md.
-"""Usage: tapdem_report.py --analysis analysis.h5 --out DIR [--quiet]"""
+"""Usage: tapdem_report.py --analysis analysis.h5 --out DIR [--group /points/pNNNN] [--quiet]"""
 
 import argparse
 import math
@@ -57,9 +57,12 @@ def _group(g):
     return d
 
 
-def load(path):
+def load(path, group="/"):
     a = {}
-    with h5py.File(path, "r") as f:
+    with h5py.File(path, "r") as fh:
+        if group not in fh:
+            raise SystemExit(f"tapdem_report: {path}: has no group {group}")
+        f = fh[group]  # a sweep's aggregate.h5 holds one analysis per point, /points/pNNNN
         if _s(f.attrs.get("format", "")) != "tapdem-analysis":
             raise SystemExit(f"tapdem_report: {path}: not a tapdem analysis file")
         a["attrs"] = _attrs(f)
@@ -783,13 +786,15 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--analysis", required=True, help="analysis.h5 written by `tapdem analyze`")
     p.add_argument("--out", required=True, help="directory for the figures and index.md")
+    p.add_argument("--group", default="/", help="the analysis within the file, e.g. /points/p0000 of a "
+                   "sweep's aggregate.h5 (default: the whole file)")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     if not os.path.exists(args.analysis):
         print(f"tapdem_report: {args.analysis}: no such file", file=sys.stderr)
         return 2
     os.makedirs(args.out, exist_ok=True)
-    a = load(args.analysis)
+    a = load(args.analysis, args.group)
     made, notes = [], []
     failed = []
     groups = a["branches"] + a["continuous"]

@@ -76,6 +76,7 @@ void BM_FullStep(benchmark::State& st) {
   set_counters(st, n);
   st.counters["rebuild_fraction"] =
       static_cast<double>(s.stats().rebuilds) / static_cast<double>(std::max<std::int64_t>(1, s.stats().steps));
+  st.counters["bytes_per_grain"] = static_cast<double>(s.buffer_bytes()) / static_cast<double>(n);
 }
 
 // The neighbor skin (arg 1, in micrometres): fewer listed partners against more frequent rebuilds.
@@ -117,7 +118,7 @@ void BM_ForcesVariant(benchmark::State& st) {
 
 BENCHMARK(BM_NeighborBuild)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ContactForces)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_FullStep)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_FullStep)->Arg(1000)->Arg(2000)->Arg(10000)->Arg(60000)->Arg(200000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FullStepSkin)->ArgsProduct({{10000}, {50, 100, 250, 500}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ForcesVariant)->DenseRange(0, 5)->Unit(benchmark::kMillisecond);
 

@@ -297,6 +297,28 @@ void System::push_to_device() {
   for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]}) dev_to_device(*v);
 }
 
+std::size_t System::buffer_bytes() const {
+  std::size_t b = 0;
+  auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
+  for (const auto* v : {&x_, &y_, &z_, &vx_, &vy_, &vz_, &wx_, &wy_, &wz_, &fx_, &fy_, &fz_, &tx_, &ty_, &tz_,
+                        &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &wall_xi_x_, &wall_xi_y_,
+                        &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_,
+                        &pair_cy_, &pair_cz_})
+    add(*v);
+  for (const auto* v : {&id_, &label_, &pile_, &order_, &cell_key_, &cell_count_, &cell_start_, &cell_sorted_,
+                        &scratch_index_, &pair_lower_, &pair_mirror_})
+    add(*v);
+  for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
+                        &reduce_partial_, &label_partial_})
+    add(*v);
+  add(pair_touch_);
+  for (int k = 0; k < 2; ++k) {
+    for (const auto* v : {&nl_count_[k], &nl_index_[k], &nl_pid_[k]}) add(*v);
+    for (const auto* v : {&nl_xi_x_[k], &nl_xi_y_[k], &nl_xi_z_[k]}) add(*v);
+  }
+  return b;
+}
+
 // ---- batching ----------------------------------------------------------------------------------
 std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
   if (solos.empty()) throw InputError("run.batch = 0: a batch needs at least one pile");

@@ -98,6 +98,8 @@ class System {
   double container_z(int pile = 0) const { return box_.z_floor[pile]; }
   double container_vz(int pile = 0) const { return box_.vz[pile]; }
   int piles() const { return piles_; }
+  // Bytes of every buffer the engine holds (host copies; the device holds the same again).
+  std::size_t buffer_bytes() const;
   index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }

@@ -141,6 +141,10 @@ std::string cache_key(const Scene& scene, std::uint64_t seed) {
   Scene s = scene;
   s.source.clear();
   s.overrides.clear();
+  // The skin and the reorder interval change when lists are rebuilt, never the trajectory
+  // (tests/host/test_engine.cpp), so piles poured with any of them are the same pile.
+  s.skin = 0;
+  s.reorder_every = Scene{}.reorder_every;
   std::ostringstream k;
   k << kCacheFormat << "\ntapdem " << TAPDEM_VERSION << "\nsizeof(real) " << sizeof(real) << "\nseed " << seed
     << "\ndevice " << (engine_uses_device(scene) ? "gpu" : "host") << "\n"
@@ -327,19 +331,6 @@ double rss_bytes() {
   return NAN;
 }
 
-// Bytes of the state System::snapshot shows, at this build's element sizes (System has no accessor
-// for its buffers; the second neighbor buffer, scratch and cell arrays are not in the snapshot).
-double snapshot_bytes(const System::Snapshot& s) {
-  double b = 0;
-  for (const auto& [name, v] : s.reals) {
-    const bool dbl = name.rfind("work_", 0) == 0 || name.rfind("power_", 0) == 0 || name == "clock";
-    b += static_cast<double>(v.size()) * (dbl ? sizeof(double) : sizeof(real));
-  }
-  for (const auto& [name, v] : s.ints)
-    b += static_cast<double>(v.size()) * (name == "counters" ? sizeof(std::int64_t) : sizeof(index_t));
-  return b;
-}
-
 struct Segment {
   std::int64_t steps = 0, rebuilds = 0;
   double wall_s = 0;
@@ -464,7 +455,7 @@ int bench(const Options& o) {
     sys = System::batch(same);
     n = sys->size();
   }
-  const double snap_bytes = snapshot_bytes(sys->snapshot());
+  const double engine_bytes = static_cast<double>(sys->buffer_bytes());
 
   sys->run(o.warmup);
   Segment steady;
@@ -508,7 +499,7 @@ int bench(const Options& o) {
   const bool device = sys->on_device();
   const int threads_used = device ? 0 : (n >= EngineConfig{}.parallel_min_grains ? threads : 1);
   const char* real_name = sizeof(real) == sizeof(double) ? "double" : "float";
-  const double mem = snap_bytes / static_cast<double>(n);
+  const double mem = engine_bytes / static_cast<double>(n);
   const double rss = (rss1 - rss0) / static_cast<double>(n);
   const double threshold = settle_threshold_total(scene, scene.settle);
   const double pour_threshold = settle_threshold_total(scene, scene.pour_settle);
@@ -539,8 +530,7 @@ int bench(const Options& o) {
     j += ", \"zero_history\": " + std::string(o.zero_history ? "true" : "false");
     j += ", \"memory_bytes_per_grain\": " + json_number(mem);
     j += ", \"memory_method\": " +
-         json_string("System::snapshot sizes at this build's element sizes (excludes the second neighbor buffer, "
-                     "scratch and cell arrays; System has no buffer accessor)");
+         json_string("System::buffer_bytes: every engine buffer (both neighbor lists, pair and cell scratch)");
     j += ", \"rss_delta_bytes_per_grain\": " + json_number(rss);
     j += ", \"cached\": " + std::string(pile.cached ? "true" : "false");
     j += ", \"cache_file\": " + (pile.cache_file.empty() ? std::string("null") : json_string(pile.cache_file));
@@ -577,7 +567,7 @@ int bench(const Options& o) {
   std::printf("pile: %s, poured in %.4g s simulated (%lld steps, %.3g s wall), bulk phi %.5f over %d grains\n",
               pile.cached ? "cached" : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
               pile.pour_wall_s, phi_pour.phi, phi_pour.grains);
-  std::printf("dt %.6g s%s, skin %.6g m, memory %.0f B/grain (snapshot state), RSS growth %.0f B/grain\n", sys->dt(),
+  std::printf("dt %.6g s%s, skin %.6g m, memory %.0f B/grain (engine buffers), RSS growth %.0f B/grain\n", sys->dt(),
               dt_lowered ? " (lowered for --amplitude)" : "", skin, mem, rss);
   std::printf("%-28s %10s %10s %16s %10s\n", "segment", "steps", "wall/s", "particle-steps/s", "rebuilds");
   std::printf("%-28s %10lld %10.4g %16.4g %10.4f\n", "settled pile", static_cast<long long>(steady.steps), steady.wall_s,

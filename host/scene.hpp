@@ -97,7 +97,7 @@ struct Scene {
   // [engine]
   double dt = 0;  // 0: automatic
   bool dt_override = false;
-  double skin = 0;  // 0: a quarter of the largest diameter
+  double skin = 0;  // 0: a tenth of the largest diameter (kDefaultSkinOfDiameter)
   bool liggghts_tangential = false;
   int reorder_every = 10;
   int guard_every = 200;

@@ -132,7 +132,7 @@ System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cf
   } else {
     dt_ = ts_.dt;
   }
-  skin_ = static_cast<real>(cfg.skin > 0 ? cfg.skin : 0.5 * r_max_);
+  skin_ = static_cast<real>(cfg.skin > 0 ? cfg.skin : kDefaultSkinOfDiameter * 2 * r_max_);
   cutoff_ = 2 * r_max_ + skin_;
 
   fprm_.grain = pair_params(cfg.grain, cfg.grain, cfg.grain.restitution, cfg.grain.friction);

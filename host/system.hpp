@@ -38,6 +38,10 @@ struct ContainerMotion {
   bool finished(double tau) const;
 };
 
+// The default neighbor skin as a fraction of the largest diameter: the fastest whole tap of a
+// 2,000-grain pile of the paper's silo among 0.1, 0.25 and 0.5 d (docs/performance.md).
+inline constexpr double kDefaultSkinOfDiameter = 0.1;
+
 struct EngineConfig {
   Material grain, wall;
   bool liggghts_tangential = false;  // Coulomb limit on the spring only (LIGGGHTS 3.8)
@@ -50,14 +54,14 @@ struct EngineConfig {
   double dt = 0;                 // 0: automatic (derive_time_step)
   bool dt_override = false;      // accept a dt above the stability bound
   double v_max = 1.0;            // largest impact speed the scene can produce (m/s)
-  double skin = 0;               // 0: a quarter of the largest diameter
+  double skin = 0;               // 0: kDefaultSkinOfDiameter x the largest diameter
   int reorder_every = 10;        // reorder arrays in cell order every k-th rebuild (0: never)
   int guard_every = 200;         // steps between health checks (0: never)
   double guard_max_overlap = 0.25;  // largest overlap / radius accepted
   double guard_speed_factor = 10;   // grains faster than this x v_max are unphysical
   bool tally = false;               // per-grain energy ledger
   bool use_device = true;           // run on the GPU when the build and the machine have one
-  int initial_stride = 32;          // neighbor slots per grain (grows on overflow)
+  int initial_stride = 16;          // neighbor slots per grain (grows on overflow)
   int parallel_min_grains = 2000;   // fewer grains: host loops run on one thread
 };
 
@@ -98,6 +102,7 @@ class System {
   double container_z(int pile = 0) const { return box_.z_floor[pile]; }
   double container_vz(int pile = 0) const { return box_.vz[pile]; }
   int piles() const { return piles_; }
+  double skin() const { return skin_; }
   // Bytes of every buffer the engine holds (host copies; the device holds the same again).
   std::size_t buffer_bytes() const;
   index_t pile_size() const { return n_ / piles_; }

@@ -146,7 +146,7 @@ TEST(CliBench, JsonHasEveryFieldWithSaneValues) {
               1e-9 * j["particle_steps_per_s"].number());
   EXPECT_GT(j["dt"].number(), 1e-8);
   EXPECT_LT(j["dt"].number(), 1e-5);
-  EXPECT_DOUBLE_EQ(j["skin"].number(), 0.25 * 0.00102);  // a quarter of the largest diameter
+  EXPECT_NEAR(j["skin"].number(), 0.1 * 0.00102, 1e-12);  // a tenth of the largest diameter
   EXPECT_EQ(j["threads"].number(), 2);
   EXPECT_TRUE(j["real"].str() == "double" || j["real"].str() == "float") << j["real"].str();
   EXPECT_GE(j["rebuild_fraction"].number(), 0);

@@ -494,7 +494,7 @@ int bench(const Options& o) {
                 << " s before the pile was static\n";
   }
 
-  const double skin = scene.skin > 0 ? scene.skin : 0.25 * max_diameter(scene);
+  const double skin = sys->skin();
   const int threads = omp_get_max_threads();
   const bool device = sys->on_device();
   const int threads_used = device ? 0 : (n >= EngineConfig{}.parallel_min_grains ? threads : 1);

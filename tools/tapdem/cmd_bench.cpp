@@ -145,6 +145,7 @@ std::string cache_key(const Scene& scene, std::uint64_t seed) {
   // (tests/host/test_engine.cpp), so piles poured with any of them are the same pile.
   s.skin = 0;
   s.reorder_every = Scene{}.reorder_every;
+  s.settle = Scene{}.settle;  // the taps' criterion; the pour has its own ([pour.settle])
   std::ostringstream k;
   k << kCacheFormat << "\ntapdem " << TAPDEM_VERSION << "\nsizeof(real) " << sizeof(real) << "\nseed " << seed
     << "\ndevice " << (engine_uses_device(scene) ? "gpu" : "host") << "\n"

@@ -149,7 +149,7 @@ TEST(StudyAccuracy, QuickLinesParseAndHalvingDtReducesRestitutionError) {
   }
   ASSERT_EQ(lines.size(), 2u) << r.out;
   EXPECT_EQ(lines[0]["setting"].s, "0.05:0.25");
-  EXPECT_EQ(lines[1]["setting"].s, "0.025:0.25");
+  EXPECT_EQ(lines[1]["setting"].s, "0.025:0.1");
   for (const Json& j : lines) {
     EXPECT_EQ(j["study"].s, "accuracy");
     EXPECT_EQ(j["grains"].n, 150);

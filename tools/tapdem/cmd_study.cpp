@@ -157,7 +157,7 @@ struct Setting {
   std::string label;     // canonical "DT:SKIN"
   int auto_divisor = 0;  // > 0: the automatic step divided by it
   double fraction = 0;   // > 0: dt = fraction * T_R
-  double skin_d = 0.25;
+  double skin_d = kDefaultSkinOfDiameter;
 };
 
 Setting parse_setting(const std::string& text) {
@@ -450,10 +450,10 @@ const std::vector<std::string> kQuickOverrides = {
     "grains.count=400",     "container.diameter=0.010", "container.height=0.04",
     "analysis.layers=3",    "analysis.z_min=0.0005",    "analysis.z_max=0.0035",
     "analysis.wall_band=0.001"};
-const std::vector<std::string> kQuickSettings = {"auto/8:0.25", "0.1:0.25", "0.05:0.25"};
-const std::vector<std::string> kDefaultSettings = {"auto/8:0.25", "0.02:0.25", "0.04:0.25", "auto:0.25",
-                                                   "0.1:0.25",    "0.2:0.25",  "0.4:0.25",  "auto:0.05",
-                                                   "auto:0.1",    "auto:0.5"};
+// Skins are the engine's default (kDefaultSkinOfDiameter = 0.1) unless a setting names one.
+const std::vector<std::string> kQuickSettings = {"auto/8", "0.1", "0.05"};
+const std::vector<std::string> kDefaultSettings = {"auto/8", "0.02", "0.04",     "auto",     "0.1",
+                                                   "0.2",    "0.4",  "auto:0.05", "auto:0.25", "auto:0.5"};
 
 int study_accuracy(const AccuracyArgs& a) {
   std::vector<std::string> overrides;

@@ -1,11 +1,22 @@
 // The one contact-force loop, instantiated for each feature combination (see forces.hpp).
 #include "forces.hpp"
 
+#include <bit>
 #include <cmath>
+#include <cstdint>
+#include <type_traits>
 
 namespace tapdem {
 
 namespace {
+
+// Whether a stored tangential displacement is anything but +0 in all three components: one integer
+// test where three float compares cost six branches (NaN checks) on every idle slot and wall.
+// A -0 counts as set and is cleared to +0, which no force can tell apart.
+inline bool history_set(real a, real b, real c) {
+  using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
+  return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
+}
 
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched, bool Tally>
 void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const PairView& pv,
@@ -57,7 +68,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         touch[row + s] = 0;
         if constexpr (kFriction) {
           // A broken contact forgets its tangential spring.
-          if (hx[row + s] != real(0) || hy[row + s] != real(0) || hz[row + s] != real(0))
+          if (history_set(hx[row + s], hy[row + s], hz[row + s]))
             hx[row + s] = hy[row + s] = hz[row + s] = real(0);
         }
         continue;
@@ -185,7 +196,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       const index_t h = w * n + i;
       if (delta <= real(0)) {
         if constexpr (kFriction) {
-          if (whx[h] != real(0) || why[h] != real(0) || whz[h] != real(0))
+          if (history_set(whx[h], why[h], whz[h]))
             whx[h] = why[h] = whz[h] = real(0);
         }
         continue;

@@ -13,6 +13,7 @@
 #include <variant>
 #include <vector>
 
+#include "test_json.hpp"
 #include "test_support.hpp"
 
 namespace {
@@ -20,92 +21,8 @@ namespace {
 namespace fs = std::filesystem;
 using tapdem::testing::TempDir;
 
-// Just enough JSON for the bench output: objects, arrays, numbers, strings, booleans, null.
-struct Json {
-  std::variant<std::nullptr_t, bool, double, std::string, std::vector<Json>, std::map<std::string, Json>> v;
-  bool has(const std::string& k) const {
-    const auto* m = std::get_if<std::map<std::string, Json>>(&v);
-    return m && m->count(k);
-  }
-  const Json& operator[](const std::string& k) const { return std::get<std::map<std::string, Json>>(v).at(k); }
-  const std::vector<Json>& array() const { return std::get<std::vector<Json>>(v); }
-  double number() const { return std::holds_alternative<std::nullptr_t>(v) ? NAN : std::get<double>(v); }
-  bool boolean() const { return std::get<bool>(v); }
-  const std::string& str() const { return std::get<std::string>(v); }
-};
-
-class JsonParser {
- public:
-  explicit JsonParser(const std::string& s) : s_(s) {}
-  Json document() {
-    Json j = value();
-    skip();
-    if (i_ != s_.size()) throw std::runtime_error("trailing text after the JSON value");
-    return j;
-  }
-
- private:
-  void skip() {
-    while (i_ < s_.size() && std::isspace(static_cast<unsigned char>(s_[i_]))) ++i_;
-  }
-  void expect(char c) {
-    skip();
-    if (i_ >= s_.size() || s_[i_] != c) throw std::runtime_error(std::string("expected ") + c);
-    ++i_;
-  }
-  std::string string() {
-    expect('"');
-    std::string out;
-    while (i_ < s_.size() && s_[i_] != '"') {
-      if (s_[i_] == '\\') ++i_;
-      out += s_[i_++];
-    }
-    if (i_ >= s_.size()) throw std::runtime_error("unterminated string");
-    ++i_;
-    return out;
-  }
-  Json value() {
-    skip();
-    if (i_ >= s_.size()) throw std::runtime_error("unexpected end");
-    const char c = s_[i_];
-    if (c == '{') {
-      ++i_;
-      std::map<std::string, Json> m;
-      skip();
-      if (s_[i_] == '}') return ++i_, Json{m};
-      for (;;) {
-        std::string k = string();
-        expect(':');
-        m[k] = value();
-        skip();
-        if (s_[i_] == '}') return ++i_, Json{m};
-        expect(',');
-      }
-    }
-    if (c == '[') {
-      ++i_;
-      std::vector<Json> a;
-      skip();
-      if (s_[i_] == ']') return ++i_, Json{a};
-      for (;;) {
-        a.push_back(value());
-        skip();
-        if (s_[i_] == ']') return ++i_, Json{a};
-        expect(',');
-      }
-    }
-    if (c == '"') return Json{string()};
-    if (s_.compare(i_, 4, "null") == 0) return i_ += 4, Json{nullptr};
-    if (s_.compare(i_, 4, "true") == 0) return i_ += 4, Json{true};
-    if (s_.compare(i_, 5, "false") == 0) return i_ += 5, Json{false};
-    std::size_t used = 0;
-    const double d = std::stod(s_.substr(i_), &used);
-    i_ += used;
-    return Json{d};
-  }
-  const std::string& s_;
-  std::size_t i_ = 0;
-};
+using tapdem::testing::Json;
+using tapdem::testing::JsonParser;
 
 struct Outcome {
   int rc;

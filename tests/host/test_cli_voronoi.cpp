@@ -18,6 +18,7 @@
 #include <variant>
 #include <vector>
 
+#include "test_json.hpp"
 #include "analysis/frame_io.hpp"
 #include "analysis/voronoi.hpp"
 
@@ -26,84 +27,8 @@ namespace {
 namespace fs = std::filesystem;
 using tapdem::analysis::Frame;
 
-// Just enough JSON to check the output: objects, arrays, numbers, null, plain strings.
-struct Json {
-  std::variant<std::nullptr_t, double, std::string, std::vector<Json>, std::map<std::string, Json>>
-      v;
-  const Json& operator[](const std::string& k) const {
-    return std::get<std::map<std::string, Json>>(v).at(k);
-  }
-  const std::vector<Json>& array() const { return std::get<std::vector<Json>>(v); }
-  double number() const { return std::holds_alternative<std::nullptr_t>(v) ? NAN : std::get<double>(v); }
-};
-
-class JsonParser {
- public:
-  explicit JsonParser(const std::string& s) : s_(s) {}
-  Json document() {
-    Json j = value();
-    skip();
-    if (i_ != s_.size()) throw std::runtime_error("trailing text after the JSON value");
-    return j;
-  }
-
- private:
-  void skip() {
-    while (i_ < s_.size() && std::isspace(static_cast<unsigned char>(s_[i_]))) ++i_;
-  }
-  void expect(char c) {
-    skip();
-    if (i_ >= s_.size() || s_[i_] != c) throw std::runtime_error(std::string("expected ") + c);
-    ++i_;
-  }
-  std::string string() {
-    expect('"');
-    const auto end = s_.find('"', i_);
-    if (end == std::string::npos) throw std::runtime_error("unterminated string");
-    std::string out = s_.substr(i_, end - i_);
-    i_ = end + 1;
-    return out;
-  }
-  Json value() {
-    skip();
-    if (i_ >= s_.size()) throw std::runtime_error("unexpected end");
-    const char c = s_[i_];
-    if (c == '{') {
-      ++i_;
-      std::map<std::string, Json> m;
-      skip();
-      if (s_[i_] == '}') return ++i_, Json{m};
-      for (;;) {
-        std::string k = string();
-        expect(':');
-        m[k] = value();
-        skip();
-        if (s_[i_] == '}') return ++i_, Json{m};
-        expect(',');
-      }
-    }
-    if (c == '[') {
-      ++i_;
-      std::vector<Json> a;
-      skip();
-      if (s_[i_] == ']') return ++i_, Json{a};
-      for (;;) {
-        a.push_back(value());
-        skip();
-        if (s_[i_] == ']') return ++i_, Json{a};
-        expect(',');
-      }
-    }
-    if (c == '"') return Json{string()};
-    if (s_.compare(i_, 4, "null") == 0) return i_ += 4, Json{nullptr};
-    std::size_t used = 0;
-    const double d = std::stod(s_.substr(i_), &used);
-    i_ += used;
-    return Json{d};
-  }
-  const std::string& s_;
-  std::size_t i_ = 0;
-};
+using tapdem::testing::Json;
+using tapdem::testing::JsonParser;
 
 struct Outcome {
   int rc;

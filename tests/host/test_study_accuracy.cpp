@@ -12,117 +12,14 @@
 #include <string>
 #include <vector>
 
+#include "test_json.hpp"
 #include "test_support.hpp"
 
 namespace tapdem {
 namespace {
 
-// Just enough JSON to read the study's lines back (objects, arrays, numbers, strings, literals).
-struct Json {
-  enum Kind { null, boolean, number, string, array, object } kind = null;
-  bool b = false;
-  double n = 0;
-  std::string s;
-  std::vector<Json> a;
-  std::map<std::string, Json> o;
-  const Json& operator[](const std::string& k) const {
-    auto it = o.find(k);
-    if (it == o.end()) throw std::runtime_error("missing key " + k);
-    return it->second;
-  }
-  bool has(const std::string& k) const { return o.count(k) > 0; }
-};
-
-class Parser {
- public:
-  explicit Parser(const std::string& t) : t_(t) {}
-  Json parse() {
-    Json v = value();
-    ws();
-    if (p_ != t_.size()) fail("trailing characters");
-    return v;
-  }
-
- private:
-  [[noreturn]] void fail(const std::string& why) {
-    throw std::runtime_error("JSON: " + why + " at offset " + std::to_string(p_));
-  }
-  void ws() {
-    while (p_ < t_.size() && std::isspace(static_cast<unsigned char>(t_[p_]))) ++p_;
-  }
-  bool eat(const std::string& w) {
-    if (t_.compare(p_, w.size(), w) != 0) return false;
-    p_ += w.size();
-    return true;
-  }
-  std::string str() {
-    if (t_[p_] != '"') fail("expected a string");
-    std::string out;
-    for (++p_; p_ < t_.size() && t_[p_] != '"'; ++p_) {
-      if (t_[p_] == '\\') ++p_;
-      if (p_ < t_.size()) out += t_[p_];
-    }
-    if (p_ >= t_.size()) fail("unterminated string");
-    ++p_;
-    return out;
-  }
-  Json value() {
-    ws();
-    if (p_ >= t_.size()) fail("unexpected end");
-    Json v;
-    const char c = t_[p_];
-    if (c == '{') {
-      v.kind = Json::object;
-      ++p_;
-      ws();
-      if (eat("}")) return v;
-      for (;;) {
-        ws();
-        const std::string k = str();
-        ws();
-        if (!eat(":")) fail("expected ':'");
-        v.o[k] = value();
-        ws();
-        if (eat("}")) return v;
-        if (!eat(",")) fail("expected ',' or '}'");
-      }
-    }
-    if (c == '[') {
-      v.kind = Json::array;
-      ++p_;
-      ws();
-      if (eat("]")) return v;
-      for (;;) {
-        v.a.push_back(value());
-        ws();
-        if (eat("]")) return v;
-        if (!eat(",")) fail("expected ',' or ']'");
-      }
-    }
-    if (c == '"') {
-      v.kind = Json::string;
-      v.s = str();
-      return v;
-    }
-    if (eat("null")) return v;
-    if (eat("true") || eat("false")) {
-      v.kind = Json::boolean;
-      v.b = t_[p_ - 1] == 'e' && t_.compare(p_ - 4, 4, "true") == 0;
-      return v;
-    }
-    std::size_t used = 0;
-    try {
-      v.n = std::stod(t_.substr(p_, 40), &used);
-    } catch (const std::exception&) {
-      fail("expected a value");
-    }
-    v.kind = Json::number;
-    p_ += used;
-    return v;
-  }
-  const std::string& t_;
-  std::size_t p_ = 0;
-};
+using testing::Json;
+using testing::JsonParser;
 
 const std::string kScene = std::string(TAPDEM_SOURCE_DIR) + "/scenes/accuracy.toml";
 
@@ -145,31 +42,31 @@ TEST(StudyAccuracy, QuickLinesParseAndHalvingDtReducesRestitutionError) {
   for (std::string line; std::getline(in, line);) {
     if (line.empty()) continue;
     SCOPED_TRACE(line.substr(0, 200));
-    ASSERT_NO_THROW(lines.push_back(Parser(line).parse()));
+    ASSERT_NO_THROW(lines.push_back(JsonParser(line).document()));
   }
   ASSERT_EQ(lines.size(), 2u) << r.out;
-  EXPECT_EQ(lines[0]["setting"].s, "0.05:0.25");
-  EXPECT_EQ(lines[1]["setting"].s, "0.025:0.1");
+  EXPECT_EQ(lines[0]["setting"].str(), "0.05:0.25");
+  EXPECT_EQ(lines[1]["setting"].str(), "0.025:0.1");
   for (const Json& j : lines) {
-    EXPECT_EQ(j["study"].s, "accuracy");
-    EXPECT_EQ(j["grains"].n, 150);
-    EXPECT_GT(j["wall_s"].n, 0);
-    EXPECT_GT(j["particle_steps"].n, 0);
-    EXPECT_GT(j["particle_steps_per_s"].n, 0);
-    EXPECT_FALSE(j["failed"].b);
-    EXPECT_EQ(j["impacts"].a.size(), 8u);
-    EXPECT_EQ(j["ke_trace_t"].a.size(), j["ke_trace_mgd"].a.size());
-    EXPECT_GT(j["ke_trace_t"].a.size(), 10u);
-    ASSERT_EQ(j["taps"].a.size(), 1u);  // --quick: one tap
-    const Json& tap = j["taps"].a[0];
-    EXPECT_EQ(tap["e_eff_mgd"].a.size(), 3u);
-    EXPECT_EQ(tap["phi_layers"].a.size(), 3u);
-    ASSERT_EQ(tap["phi"].kind, Json::number);
-    EXPECT_GT(tap["phi"].n, 0.4);
-    EXPECT_LT(tap["phi"].n, 0.75);
+    EXPECT_EQ(j["study"].str(), "accuracy");
+    EXPECT_EQ(j["grains"].number(), 150);
+    EXPECT_GT(j["wall_s"].number(), 0);
+    EXPECT_GT(j["particle_steps"].number(), 0);
+    EXPECT_GT(j["particle_steps_per_s"].number(), 0);
+    EXPECT_FALSE(j["failed"].boolean());
+    EXPECT_EQ(j["impacts"].array().size(), 8u);
+    EXPECT_EQ(j["ke_trace_t"].array().size(), j["ke_trace_mgd"].array().size());
+    EXPECT_GT(j["ke_trace_t"].array().size(), 10u);
+    ASSERT_EQ(j["taps"].array().size(), 1u);  // --quick: one tap
+    const Json& tap = j["taps"].array()[0];
+    EXPECT_EQ(tap["e_eff_mgd"].array().size(), 3u);
+    EXPECT_EQ(tap["phi_layers"].array().size(), 3u);
+    ASSERT_TRUE(tap["phi"].is_number());
+    EXPECT_GT(tap["phi"].number(), 0.4);
+    EXPECT_LT(tap["phi"].number(), 0.75);
   }
-  EXPECT_NEAR(lines[0]["dt_fraction"].n, 0.05, 1e-9);
-  EXPECT_NEAR(lines[1]["dt_fraction"].n, 0.025, 1e-9);
+  EXPECT_NEAR(lines[0]["dt_fraction"].number(), 0.05, 1e-9);
+  EXPECT_NEAR(lines[1]["dt_fraction"].number(), 0.025, 1e-9);
 
   // The half-step damping velocity makes the restitution low by ~k beta^2 dt / t_c (first order,
   // docs/physics.md). Where the step grid's phase against the contact adds an oscillating O(dt)
@@ -177,20 +74,20 @@ TEST(StudyAccuracy, QuickLinesParseAndHalvingDtReducesRestitutionError) {
   // need not help, so the check is on e = 0.1, where the first-order term dominates (ratios
   // measured 0.36 wall, 0.41 grain-grain): halving dt must take at least a quarter off the error.
   const double tol_ratio = 0.75;
-  for (std::size_t c = 0; c < lines[0]["impacts"].a.size(); ++c) {
-    const Json& a = lines[0]["impacts"].a[c];
-    const Json& b = lines[1]["impacts"].a[c];
-    ASSERT_EQ(a["case"].s, b["case"].s);
-    if (a["expected_normal"].kind != Json::number) continue;
-    const double e = a["expected_normal"].n;
-    const double err_dt = std::fabs(a["restitution_normal"].n / e - 1);
-    const double err_half = std::fabs(b["restitution_normal"].n / e - 1);
+  for (std::size_t c = 0; c < lines[0]["impacts"].array().size(); ++c) {
+    const Json& a = lines[0]["impacts"].array()[c];
+    const Json& b = lines[1]["impacts"].array()[c];
+    ASSERT_EQ(a["case"].str(), b["case"].str());
+    if (!a["expected_normal"].is_number()) continue;
+    const double e = a["expected_normal"].number();
+    const double err_dt = std::fabs(a["restitution_normal"].number() / e - 1);
+    const double err_half = std::fabs(b["restitution_normal"].number() / e - 1);
     const bool checked = e < 0.2;
     std::printf("[study accuracy] %s: restitution error %.4g at dt = 0.05 T_R, %.4g at 0.025 T_R, ratio %.3f ",
-                a["case"].s.c_str(), err_dt, err_half, err_half / err_dt);
+                a["case"].str().c_str(), err_dt, err_half, err_half / err_dt);
     if (checked) std::printf("(tolerance: ratio <= %.2f)\n", tol_ratio);
     else std::printf("(printed only)\n");
-    if (checked) EXPECT_LE(err_half, tol_ratio * err_dt) << a["case"].s;
+    if (checked) EXPECT_LE(err_half, tol_ratio * err_dt) << a["case"].str();
   }
 }
 

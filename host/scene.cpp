@@ -464,8 +464,10 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
       while (i < t.size() && t[i] != '\n') step();
       continue;
     }
-    // A quote inside a bare token (1'x') does not open a string: toml++ scans such a token raw.
-    const bool token_start = std::string_view(" \t\r\n=[{,.").find(prev) != std::string_view::npos;
+    // A quote inside a bare token (1'x', 0.'x') does not open a string: toml++ scans such a token raw.
+    // A dot separates tokens only in a key (a.'b'); in a value it belongs to a number.
+    const bool token_start = std::string_view(" \t\r\n=[{,").find(prev) != std::string_view::npos ||
+                             (prev == '.' && (key_pos || header));
     if ((c == '"' || c == '\'') && token_start) {
       const bool is_key = key_pos, multi = run_of(c) >= 3;
       for (int k = 0; k < (multi ? 3 : 1); ++k) step();
@@ -916,6 +918,10 @@ class Writer {
 };
 
 }  // namespace
+
+void check_toml_text(std::string_view text, const std::string& where) {
+  refuse_unsafe_unicode(text, where, true);
+}
 
 const char* to_string(LegKind k) {
   switch (k) {

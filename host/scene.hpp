@@ -143,4 +143,8 @@ std::vector<std::string> scene_warnings(const Scene& s);
 
 const char* to_string(LegKind k);
 
+// Refuses, with "WHERE:LINE:COL: malformed TOML: ...", the non-ASCII text on which toml++ 3.3 has
+// undefined behaviour; every TOML text a user can hand to tapdem goes through it before toml::parse.
+void check_toml_text(std::string_view text, const std::string& where);
+
 }  // namespace tapdem

@@ -187,6 +187,7 @@ class SweepReader {
 
   SweepPlan read() {
     try {
+      check_toml_text(text_, src_);
       root_ = toml::parse(text_, std::string_view(src_));
     } catch (const toml::parse_error& e) {
       const auto& b = e.source().begin;
@@ -821,6 +822,7 @@ SweepPlan read_sweep_dir(const std::string& dir) {
   p.plan_toml = read_file(planf);
   toml::table t;
   try {
+    check_toml_text(p.plan_toml, planf);
     t = toml::parse(p.plan_toml, std::string_view(planf));
   } catch (const toml::parse_error& e) {
     throw IoError(planf + ":" + std::to_string(e.source().begin.line) + ": malformed plan (" +
@@ -931,7 +933,9 @@ std::vector<RunAttempt> read_run_status(const std::string& dir, int run) {
   if (!fs::exists(path, ec)) return out;
   toml::table t;
   try {
-    t = toml::parse(read_file(path), std::string_view(path));
+    const std::string text = read_file(path);
+    check_toml_text(text, path);
+    t = toml::parse(text, std::string_view(path));
   } catch (const toml::parse_error& e) {
     throw IoError(path + ": malformed status file (" + std::string(e.description()) + ")");
   }

@@ -205,6 +205,8 @@ TEST(Scene, NonAsciiOnlyInStringsAndComments) {
   expect_error("\xc7\x87", {"bad.toml:1:1: malformed TOML: non-ASCII character outside a string or comment"});
   expect_error(edit(5, "count = 100\xc3\xa9"), {"bad.toml:5:12: malformed TOML: non-ASCII character outside a string or comment"});
   expect_error(edit(5, "count = 1'\xc3\xa9'"), {"bad.toml:5:11: malformed TOML: non-ASCII character outside a string or comment"});
+  // A dot inside a number does not start a token either (fuzz: 0.'zz:U+FEDF reached the UB).
+  expect_error(edit(5, "count = 0.'zz:\xef\xbb\x9f#'"), {"bad.toml:5:15: malformed TOML: non-ASCII character outside a string or comment"});
   expect_error(edit(0, "\"\xc3\xa9\" = 1\n"), {"bad.toml:13:2: malformed TOML: non-ASCII character in a quoted key"});
   expect_error(edit(0, "[scene]\ndescription = \"\"\"a\\\n  \xc3\xa9\"\"\"\n"),
                {"bad.toml:15:3: malformed TOML: non-ASCII character after a line-ending backslash"});

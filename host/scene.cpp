@@ -440,6 +440,7 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
   std::size_t line = 1, col = 1;
   std::vector<char> stack;  // open arrays 'A' and inline tables 'T'
   bool key_pos = true, header = false;
+  bool in_bare = false;  // inside a value's bare token (number, boolean, date or junk)
   std::size_t i = 0;
   if (t.substr(0, 3) == "\xEF\xBB\xBF") i = 3;  // a byte-order mark is fine
   const auto fail = [&](const char* what) {
@@ -464,11 +465,11 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
       while (i < t.size() && t[i] != '\n') step();
       continue;
     }
-    // A quote inside a bare token (1'x', 0.'x') does not open a string: toml++ scans such a token raw.
-    // A dot separates tokens only in a key (a.'b'); in a value it belongs to a number.
+    // A quote inside a bare token (1'x', 0.'x', 0x0_V['x') does not open a string: toml++ scans a
+    // value's bare token raw up to whitespace, ] } , or #. A dot separates tokens only in a key (a.'b').
     const bool token_start = std::string_view(" \t\r\n=[{,").find(prev) != std::string_view::npos ||
                              (prev == '.' && (key_pos || header));
-    if ((c == '"' || c == '\'') && token_start) {
+    if ((c == '"' || c == '\'') && token_start && !in_bare) {
       const bool is_key = key_pos, multi = run_of(c) >= 3;
       for (int k = 0; k < (multi ? 3 : 1); ++k) step();
       while (i < t.size()) {
@@ -503,6 +504,14 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
       continue;
     }
     prev = c;
+    if (std::string_view(" \t\r\n]},=").find(c) != std::string_view::npos) {
+      in_bare = false;
+    } else if (!key_pos && !header && !in_bare && c != '[' && c != '{') {
+      in_bare = true;
+    } else if (in_bare) {
+      step();  // [ or { inside a bare token is part of it, not an array or table
+      continue;
+    }
     switch (c) {
       case '\n':
         if (stack.empty()) key_pos = true, header = false;

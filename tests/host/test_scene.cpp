@@ -207,6 +207,10 @@ TEST(Scene, NonAsciiOnlyInStringsAndComments) {
   expect_error(edit(5, "count = 1'\xc3\xa9'"), {"bad.toml:5:11: malformed TOML: non-ASCII character outside a string or comment"});
   // A dot inside a number does not start a token either (fuzz: 0.'zz:U+FEDF reached the UB).
   expect_error(edit(5, "count = 0.'zz:\xef\xbb\x9f#'"), {"bad.toml:5:15: malformed TOML: non-ASCII character outside a string or comment"});
+  // Nor does a bracket inside one (fuzz: 0x0_V[['U+FEBF).
+  expect_error(edit(5, "count = 0x0_V['\xef\xba\xbf'"), {"bad.toml:5:16: malformed TOML: non-ASCII character outside a string or comment"});
+  // A value's own array and strings still are what they look like.
+  EXPECT_EQ(parse_scene(edit(0, "[scene]\ndescription = '\xc7\x87'\n"), "q.toml", {}).description, "\xc7\x87");
   expect_error(edit(0, "\"\xc3\xa9\" = 1\n"), {"bad.toml:13:2: malformed TOML: non-ASCII character in a quoted key"});
   expect_error(edit(0, "[scene]\ndescription = \"\"\"a\\\n  \xc3\xa9\"\"\"\n"),
                {"bad.toml:15:3: malformed TOML: non-ASCII character after a line-ending backslash"});

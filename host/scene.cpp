@@ -465,7 +465,7 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
       while (i < t.size() && t[i] != '\n') step();
       continue;
     }
-    // A quote inside a bare token (1'x', 0.'x', 0x0_V['x') does not open a string: toml++ scans a
+    // A quote inside a bare token (1'x', 0.'x', 0x0_V['x', 66='x') does not open a string: toml++ scans a
     // value's bare token raw up to whitespace, ] } , or #. A dot separates tokens only in a key (a.'b').
     const bool token_start = std::string_view(" \t\r\n=[{,").find(prev) != std::string_view::npos ||
                              (prev == '.' && (key_pos || header));
@@ -504,7 +504,7 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
       continue;
     }
     prev = c;
-    if (std::string_view(" \t\r\n]},=").find(c) != std::string_view::npos) {
+    if (std::string_view(" \t\r\n]},").find(c) != std::string_view::npos) {  // toml++'s value terminators
       in_bare = false;
     } else if (!key_pos && !header && !in_bare && c != '[' && c != '{') {
       in_bare = true;

@@ -209,6 +209,8 @@ TEST(Scene, NonAsciiOnlyInStringsAndComments) {
   expect_error(edit(5, "count = 0.'zz:\xef\xbb\x9f#'"), {"bad.toml:5:15: malformed TOML: non-ASCII character outside a string or comment"});
   // Nor does a bracket inside one (fuzz: 0x0_V[['U+FEBF).
   expect_error(edit(5, "count = 0x0_V['\xef\xba\xbf'"), {"bad.toml:5:16: malformed TOML: non-ASCII character outside a string or comment"});
+  // Nor an equals sign (fuzz: 66='U+F6FF).
+  expect_error(edit(5, "count = 66='\xef\x9b\xbf'"), {"bad.toml:5:13: malformed TOML: non-ASCII character outside a string or comment"});
   // A value's own array and strings still are what they look like.
   EXPECT_EQ(parse_scene(edit(0, "[scene]\ndescription = '\xc7\x87'\n"), "q.toml", {}).description, "\xc7\x87");
   expect_error(edit(0, "\"\xc3\xa9\" = 1\n"), {"bad.toml:13:2: malformed TOML: non-ASCII character in a quoted key"});

@@ -466,9 +466,8 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
       continue;
     }
     // A quote inside a bare token (1'x', 0.'x', 0x0_V['x', 66='x') does not open a string: toml++ scans a
-    // value's bare token raw up to whitespace, ] } , or #. A dot separates tokens only in a key (a.'b').
-    const bool token_start = std::string_view(" \t\r\n=[{,").find(prev) != std::string_view::npos ||
-                             (prev == '.' && (key_pos || header));
+    // value's bare token raw up to whitespace, ] } , or # (in_bare); in a key a dot separates (a.'b').
+    const bool token_start = std::string_view(" \t\r\n=[{,.").find(prev) != std::string_view::npos;
     if ((c == '"' || c == '\'') && token_start && !in_bare) {
       const bool is_key = key_pos, multi = run_of(c) >= 3;
       for (int k = 0; k < (multi ? 3 : 1); ++k) step();
@@ -509,7 +508,7 @@ void refuse_unsafe_unicode(std::string_view t, const std::string& where, bool wi
     } else if (!key_pos && !header && !in_bare && c != '[' && c != '{') {
       in_bare = true;
     } else if (in_bare) {
-      step();  // [ or { inside a bare token is part of it, not an array or table
+      step();  // the rest of a bare token, [ { = included, is raw text to toml++: no structure
       continue;
     }
     switch (c) {

@@ -7,6 +7,7 @@
 
 #include "host/pour.hpp"
 #include "host/system.hpp"
+#include "kernels/forces.hpp"
 
 namespace {
 using namespace tapdem;
@@ -116,11 +117,33 @@ void BM_ForcesVariant(benchmark::State& st) {
   set_counters(st, n);
 }
 
+// The force loop's instruction-set instances side by side (arg 0: 0 = base, 1 = avx512) at the
+// engine's default skin of 0.1 mm and at LIGGGHTS's usual 0.5 mm (arg 1, micrometres), N = 10,000,
+// capped and LIGGGHTS tangential laws (arg 2: 0, 1). All instances give the same forces bit for bit.
+void BM_ForcesIsa(benchmark::State& st) {
+  const auto isa = static_cast<ForceIsa>(st.range(0));
+  if (!force_isa_available(isa)) {
+    st.SkipWithError("instruction set not available on this CPU or build");
+    return;
+  }
+  const ForceIsa before = force_isa();
+  set_force_isa(isa);
+  const std::size_t n = 10000;
+  EngineConfig c = paper(true, st.range(2) != 0);
+  c.skin = static_cast<double>(st.range(1)) * 1e-6;
+  System s(c, dense_pile(n));
+  for (auto _ : st) s.compute_forces();
+  set_force_isa(before);
+  set_counters(st, n);
+  st.SetLabel(force_isa_name(isa));
+}
+
 BENCHMARK(BM_NeighborBuild)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ContactForces)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FullStep)->Arg(1000)->Arg(2000)->Arg(10000)->Arg(60000)->Arg(200000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FullStepSkin)->ArgsProduct({{10000}, {50, 100, 250, 500}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ForcesVariant)->DenseRange(0, 5)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ForcesIsa)->ArgsProduct({{0, 1}, {100, 500}, {0, 1}})->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

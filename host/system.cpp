@@ -252,9 +252,11 @@ void System::map_to_device() {
     for (auto* v : {&nl_count_[b], &nl_index_[b], &nl_pid_[b]}) dev_enter(*v);
     for (auto* v : {&nl_xi_x_[b], &nl_xi_y_[b], &nl_xi_z_[b]}) dev_enter(*v);
   }
-  for (auto* v : {&pair_lower_, &pair_mirror_}) dev_enter(*v);
+  for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
+    dev_enter(*v);
   dev_enter(pair_touch_);
   for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
+  for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_enter(*v);
   mapped_ = true;
 }
 
@@ -271,13 +273,16 @@ void System::unmap_from_device() {
     for (auto* v : {&nl_count_[b], &nl_index_[b], &nl_pid_[b]}) dev_exit(*v);
     for (auto* v : {&nl_xi_x_[b], &nl_xi_y_[b], &nl_xi_z_[b]}) dev_exit(*v);
   }
-  for (auto* v : {&pair_lower_, &pair_mirror_}) dev_exit(*v);
+  for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
+    dev_exit(*v);
   dev_exit(pair_touch_);
   for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
+  for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_exit(*v);
   mapped_ = false;
 }
 
 void System::sync_to_host() {
+  flush_pair_history();
   if (!mapped_) return;
   for_each_grain_buffer([](std::vector<real>& v) { dev_to_host(v); });
   for (auto* v : {&id_, &label_, &pile_, &order_}) dev_to_host(*v);
@@ -288,13 +293,24 @@ void System::sync_to_host() {
 }
 
 void System::push_to_device() {
-  if (!mapped_) return;
-  for_each_grain_buffer([](std::vector<real>& v) { dev_to_device(v); });
-  for (auto* v : {&id_, &label_, &pile_, &order_}) dev_to_device(*v);
-  for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_}) dev_to_device(*v);
-  for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_}) dev_to_device(*v);
-  for (auto* v : {&nl_count_[cur_], &nl_index_[cur_], &nl_pid_[cur_]}) dev_to_device(*v);
-  for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]}) dev_to_device(*v);
+  if (mapped_) {
+    for_each_grain_buffer([](std::vector<real>& v) { dev_to_device(v); });
+    for (auto* v : {&id_, &label_, &pile_, &order_}) dev_to_device(*v);
+    for (auto* v : {&wall_xi_x_, &wall_xi_y_, &wall_xi_z_}) dev_to_device(*v);
+    for (auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_}) dev_to_device(*v);
+    for (auto* v : {&nl_count_[cur_], &nl_index_[cur_], &nl_pid_[cur_]}) dev_to_device(*v);
+    for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]}) dev_to_device(*v);
+  }
+  // The host may have rewritten the slots' histories: the pairs take them up again.
+  if (!pair_xi_x_.empty()) pair_history_from_slots(nview(cur_), pairview(), on_device_);
+}
+
+// The pairs hold the current histories between rebuilds; the slots get them back for a rebuild or
+// any host read (the pairs keep them too, so this may run at any time).
+void System::flush_pair_history() {
+  if (pair_xi_x_.empty() || npairs_ == 0) return;
+  enter();
+  pair_history_to_slots(nview(cur_), pairview(), on_device_);
 }
 
 std::size_t System::buffer_bytes() const {
@@ -303,10 +319,11 @@ std::size_t System::buffer_bytes() const {
   for (const auto* v : {&x_, &y_, &z_, &vx_, &vy_, &vz_, &wx_, &wy_, &wz_, &fx_, &fy_, &fz_, &tx_, &ty_, &tz_,
                         &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &wall_xi_x_, &wall_xi_y_,
                         &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_,
-                        &pair_cy_, &pair_cz_})
+                        &pair_cy_, &pair_cz_, &pair_xi_x_, &pair_xi_y_, &pair_xi_z_})
     add(*v);
   for (const auto* v : {&id_, &label_, &pile_, &order_, &cell_key_, &cell_count_, &cell_start_, &cell_sorted_,
-                        &scratch_index_, &pair_lower_, &pair_mirror_})
+                        &scratch_index_, &pair_lower_, &pair_offset_, &pair_index_, &pair_first_,
+                        &pair_second_, &pair_slot_})
     add(*v);
   for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
                         &reduce_partial_, &label_partial_})
@@ -473,41 +490,63 @@ NeighborView System::nview(int b) {
 PairView System::pairview() {
   PairView v;
   v.stride = stride_[cur_];
+  v.npairs = npairs_;
   v.lower = pair_lower_.data();
-  v.mirror = pair_mirror_.data();
+  v.offset = pair_offset_.data();
+  v.pair = pair_index_.data();
+  v.first = pair_first_.data();
+  v.second = pair_second_.data();
+  v.slot = pair_slot_.data();
   v.touch = pair_touch_.data();
   v.fx = pair_fx_.data(); v.fy = pair_fy_.data(); v.fz = pair_fz_.data();
   v.cx = pair_cx_.empty() ? nullptr : pair_cx_.data();
   v.cy = pair_cy_.empty() ? nullptr : pair_cy_.data();
   v.cz = pair_cz_.empty() ? nullptr : pair_cz_.data();
+  v.xi_x = pair_xi_x_.empty() ? nullptr : pair_xi_x_.data();
+  v.xi_y = pair_xi_y_.empty() ? nullptr : pair_xi_y_.data();
+  v.xi_z = pair_xi_z_.empty() ? nullptr : pair_xi_z_.data();
   return v;
 }
 
-// Sizes the pair scratch for the current list's stride and links every slot to its mirror.
+// Sizes the pair scratch for the current list's stride and numbers its pairs. A symmetric list
+// of `slots` slots holds at most slots / 2 pairs, so the compact buffers need only that many.
 void System::link_pair_scratch() {
   const std::size_t slots = static_cast<std::size_t>(n_) * static_cast<std::size_t>(stride_[cur_]);
+  const std::size_t pairs = slots / 2 + 1;
   const bool torque = feat_.tangential != TangentialMode::none;
-  if (pair_mirror_.size() != slots || pair_lower_.size() != static_cast<std::size_t>(n_)) {
+  if (pair_index_.size() != slots || pair_lower_.size() != static_cast<std::size_t>(n_)) {
     if (mapped_) {
-      for (auto* v : {&pair_lower_, &pair_mirror_}) dev_exit(*v);
+      for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
+        dev_exit(*v);
       dev_exit(pair_touch_);
       for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
+      for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_exit(*v);
     }
     pair_lower_.assign(static_cast<std::size_t>(n_), 0);
-    pair_mirror_.assign(slots, 0);
-    pair_touch_.assign(slots, 0);
-    for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(slots, 0);
-    for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? slots : 0, 0);
+    pair_offset_.assign(static_cast<std::size_t>(n_), 0);
+    pair_index_.assign(slots, 0);
+    for (auto* v : {&pair_first_, &pair_second_, &pair_slot_}) v->assign(pairs, 0);
+    pair_touch_.assign(pairs, 0);
+    for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(pairs, 0);
+    for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? pairs : 0, 0);
+    for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
     if (mapped_) {
-      for (auto* v : {&pair_lower_, &pair_mirror_}) dev_enter(*v);
+      for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
+        dev_enter(*v);
       dev_enter(pair_touch_);
       for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
+      for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_enter(*v);
     }
   }
-  const index_t bad = link_pairs(pview(), nview(cur_), pairview(), on_device_);
-  if (bad > 0)
+  npairs_ = 0;
+  index_t np = 0;
+  const index_t bad = link_pairs(pview(), nview(cur_), pairview(), &np, on_device_);
+  if (bad > 0 || static_cast<std::size_t>(np) >= pairs)
     throw RuntimeFailure("neighbor list is not symmetric (" + std::to_string(bad) +
-                         " unmatched slots of one grain): internal error, please report");
+                         " unmatched slots of one grain, " + std::to_string(np) + " pairs in " +
+                         std::to_string(slots) + " slots): internal error, please report");
+  npairs_ = np;
+  if (torque) pair_history_from_slots(nview(cur_), pairview(), on_device_);
 }
 
 WallHistoryView System::wview() {
@@ -532,6 +571,7 @@ TallyView System::tview() {
 // ---- neighbor list maintenance ----------------------------------------------------------------
 void System::rebuild() {
   enter();
+  flush_pair_history();  // the reorder and the carry-over read the slots
   ParticleView p = pview();
   real lo[3], hi[3];
   bounding_box(p, lo, hi, on_device_);

@@ -186,6 +186,7 @@ class System {
   WallHistoryView wview();
   PairView pairview();
   void link_pair_scratch();
+  void flush_pair_history();
   TallyView tview();
   template <class F>
   void for_each_grain_buffer(F&& f);
@@ -221,9 +222,11 @@ class System {
   std::vector<index_t> nl_count_[2], nl_index_[2], nl_pid_[2];
   std::vector<real> nl_xi_x_[2], nl_xi_y_[2], nl_xi_z_[2];
   // Per-slot scratch of the current list's pair forces (see PairView).
-  std::vector<index_t> pair_lower_, pair_mirror_;
+  std::vector<index_t> pair_lower_, pair_offset_, pair_index_, pair_first_, pair_second_, pair_slot_;
+  index_t npairs_ = 0;
   std::vector<std::int8_t> pair_touch_;
   std::vector<real> pair_fx_, pair_fy_, pair_fz_, pair_cx_, pair_cy_, pair_cz_;
+  std::vector<real> pair_xi_x_, pair_xi_y_, pair_xi_z_;
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
   std::vector<real> scratch_real_;
   std::vector<index_t> scratch_index_;

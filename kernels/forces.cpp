@@ -1,4 +1,5 @@
-// The one contact-force loop, instantiated for each feature combination (see forces.hpp).
+// The one contact-force loop, instantiated for each feature combination (see forces.hpp). This file
+// is compiled once per instruction set (TAPDEM_FORCE_NS); forces_dispatch.cpp picks one at run time.
 #include "forces.hpp"
 
 #include <bit>
@@ -6,9 +7,18 @@
 #include <cstdint>
 #include <type_traits>
 
-namespace tapdem {
+#ifndef TAPDEM_FORCE_NS
+#define TAPDEM_FORCE_NS force_base
+#endif
+#ifndef TAPDEM_FORCE_VECTOR
+#define TAPDEM_FORCE_VECTOR 0
+#endif
+
+namespace tapdem::TAPDEM_FORCE_NS {
 
 namespace {
+
+constexpr bool kVector = TAPDEM_FORCE_VECTOR != 0;
 
 // Whether a stored tangential displacement is anything but +0 in all three components: one integer
 // test where three float compares cost six branches (NaN checks) on every idle slot and wall.
@@ -28,9 +38,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
   const real *wx = p.wx, *wy = p.wy, *wz = p.wz, *rad = p.radius, *inv_mass = p.inv_mass;
   real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
-  const index_t *cnt = nl.count, *idx = nl.index;
-  real *hx = nl.xi_x, *hy = nl.xi_y, *hz = nl.xi_z;
-  const index_t *lower = pv.lower, *mirror = pv.mirror;
+  const index_t* cnt = nl.count;
+  real *hx = pv.xi_x, *hy = pv.xi_y, *hz = pv.xi_z;
+  const index_t *lower = pv.lower, *pair = pv.pair;
+  const index_t *first = pv.first, *second = pv.second;
+  const index_t np = pv.npairs;
   std::int8_t* touch = pv.touch;
   real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
   real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
@@ -44,84 +56,78 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const ContainerState bx = box;  // by value: each pile's floor, lid and velocity
   const index_t* pile = p.pile;
 
-  // Pass 1: every pair once, from the side of its lower-id grain (its slots from lower[i] on).
+  // Pass 1: every pair once, over the compact list. The scalar build skips a pair out of contact
+  // (a broken contact forgets its tangential spring); the vector build evaluates it like the others
+  // and replaces its results by zeros, so its loop has no branches and vectorises with gathers.
+#if TAPDEM_FORCE_VECTOR
+  TAPDEM_PARALLEL_FOR_SIMD(on_device)
+#else
   TAPDEM_PARALLEL_FOR(on_device)
-  for (index_t i = 0; i < n; ++i) {
-    const real xi = x[i], yi = y[i], zi = z[i];
-    const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
-    const real ri = Poly ? rad[i] : mono_r;
-    real wxi = 0, wyi = 0, wzi = 0;
-    if constexpr (kFriction) {
-      wxi = wx[i];
-      wyi = wy[i];
-      wzi = wz[i];
-    }
-    const real imi = Poly ? inv_mass[i] : real(0);
-    const index_t row = i * stride, m = cnt[i];
-    for (index_t s = lower[i]; s < m; ++s) {
-      const index_t j = idx[row + s];
-      const real dx = xi - x[j], dy = yi - y[j], dz = zi - z[j];
-      const real rj = Poly ? rad[j] : mono_r;
-      const real rsum = ri + rj;
-      const real r2 = dx * dx + dy * dy + dz * dz;
-      if (r2 >= rsum * rsum) {
-        touch[row + s] = 0;
+#endif
+  for (index_t k = 0; k < np; ++k) {
+    const index_t i = first[k], j = second[k];
+    const real dx = x[i] - x[j], dy = y[i] - y[j], dz = z[i] - z[j];
+    const real ri = Poly ? rad[i] : mono_r, rj = Poly ? rad[j] : mono_r;
+    const real rsum = ri + rj;
+    const real r2 = dx * dx + dy * dy + dz * dz;
+    const bool on = r2 < rsum * rsum;
+    if constexpr (!kVector) {
+      if (!on) {
+        touch[k] = 0;
         if constexpr (kFriction) {
-          // A broken contact forgets its tangential spring.
-          if (history_set(hx[row + s], hy[row + s], hz[row + s]))
-            hx[row + s] = hy[row + s] = hz[row + s] = real(0);
+          if (history_set(hx[k], hy[k], hz[k])) hx[k] = hy[k] = hz[k] = real(0);
         }
         continue;
       }
-      const real r = std::sqrt(r2);
-      real inv_r, r_star, m_star;
-      if constexpr (Poly) {
-        // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
-        const real b = imi + inv_mass[j];
-        const real inv = real(1) / (r * rsum * b);
-        inv_r = rsum * b * inv;
-        r_star = ri * rj * r * b * inv;
-        m_star = r * rsum * inv;
-      } else {
-        inv_r = real(1) / r;
-        r_star = mono_rstar;
-        m_star = mono_mstar;
-      }
-      const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
-      const real delta = rsum - r;
-      real ux = vxi - vx[j], uy = vyi - vy[j], uz = vzi - vz[j];
-      real xix = 0, xiy = 0, xiz = 0;
-      if constexpr (kFriction) {
-        // Contact-point velocity: (r_i w_i + r_j w_j) x n, summed in an order-free way so the
-        // law is antisymmetric: the partner's side would see exactly the opposite values.
-        const real ax = ri * wxi + rj * wx[j], ay = ri * wyi + rj * wy[j],
-                   az = ri * wzi + rj * wz[j];
-        ux -= ay * nz - az * ny;
-        uy -= az * nx - ax * nz;
-        uz -= ax * ny - ay * nx;
-        xix = hx[row + s];
-        xiy = hy[row + s];
-        xiz = hz[row + s];
-      }
-      const ContactResult c =
-          hertz_mindlin<Mode>(gg, delta, r_star, m_star, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
-      touch[row + s] = 1;
-      pfx[row + s] = c.fn * nx + c.ftx;
-      pfy[row + s] = c.fn * ny + c.fty;
-      pfz[row + s] = c.fn * nz + c.ftz;
-      if constexpr (kFriction) {
-        hx[row + s] = xix;
-        hy[row + s] = xiy;
-        hz[row + s] = xiz;
-        pcx[row + s] = ny * c.ftz - nz * c.fty;
-        pcy[row + s] = nz * c.ftx - nx * c.ftz;
-        pcz[row + s] = nx * c.fty - ny * c.ftx;
-      }
+    }
+    const real r = std::sqrt(r2);
+    real inv_r, r_star, m_star;
+    if constexpr (Poly) {
+      // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
+      const real b = inv_mass[i] + inv_mass[j];
+      const real inv = real(1) / (r * rsum * b);
+      inv_r = rsum * b * inv;
+      r_star = ri * rj * r * b * inv;
+      m_star = r * rsum * inv;
+    } else {
+      inv_r = real(1) / r;
+      r_star = mono_rstar;
+      m_star = mono_mstar;
+    }
+    const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
+    const real delta = rsum - r;
+    real ux = vx[i] - vx[j], uy = vy[i] - vy[j], uz = vz[i] - vz[j];
+    real xix = 0, xiy = 0, xiz = 0;
+    if constexpr (kFriction) {
+      // Contact-point velocity: (r_i w_i + r_j w_j) x n, summed in an order-free way so the
+      // law is antisymmetric: the partner's side would see exactly the opposite values.
+      const real ax = ri * wx[i] + rj * wx[j], ay = ri * wy[i] + rj * wy[j],
+                 az = ri * wz[i] + rj * wz[j];
+      ux -= ay * nz - az * ny;
+      uy -= az * nx - ax * nz;
+      uz -= ax * ny - ay * nx;
+      xix = hx[k];
+      xiy = hy[k];
+      xiz = hz[k];
+    }
+    const ContactResult c = hertz_mindlin<Mode, kVector>(gg, delta, r_star, m_star, nx, ny, nz, ux,
+                                                         uy, uz, xix, xiy, xiz, dt);
+    touch[k] = on ? 1 : 0;
+    pfx[k] = on ? c.fn * nx + c.ftx : real(0);
+    pfy[k] = on ? c.fn * ny + c.fty : real(0);
+    pfz[k] = on ? c.fn * nz + c.ftz : real(0);
+    if constexpr (kFriction) {
+      hx[k] = on ? xix : real(0);
+      hy[k] = on ? xiy : real(0);
+      hz[k] = on ? xiz : real(0);
+      pcx[k] = on ? ny * c.ftz - nz * c.fty : real(0);
+      pcy[k] = on ? nz * c.ftx - nx * c.ftz : real(0);
+      pcz[k] = on ? nx * c.fty - ny * c.ftx : real(0);
     }
   }
 
-  // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result, negated,
-  // through the mirror slot), then its walls.
+  // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
+  // reading every result through its slot's compact pair, then its walls.
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
     const real xi = x[i], yi = y[i], zi = z[i];
@@ -140,7 +146,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
     const index_t row = i * stride, m = cnt[i], lo = lower[i];
     for (index_t s = 0; s < lo; ++s) {
-      const index_t k = mirror[row + s];
+      const index_t k = pair[row + s];
       if (!touch[k]) continue;
       sfx -= pfx[k];
       sfy -= pfy[k];
@@ -152,7 +158,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       }
     }
     for (index_t s = lo; s < m; ++s) {
-      const index_t k = row + s;
+      const index_t k = pair[row + s];
       if (!touch[k]) continue;
       sfx += pfx[k];
       sfy += pfy[k];
@@ -286,4 +292,4 @@ void contact_forces(const Features& f, const ParticleView& p, const NeighborView
   }
 }
 
-}  // namespace tapdem
+}  // namespace tapdem::TAPDEM_FORCE_NS

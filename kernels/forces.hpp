@@ -30,4 +30,26 @@ void contact_forces(const Features& feat, const ParticleView& p, const NeighborV
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, bool on_device);
 
+// Instruction sets the host force loop is built for. Every one gives the same numbers bit for bit
+// (no fused multiply-add, selects instead of branches); they differ only in speed. `avx512` exists
+// in x86-64 host builds (not under offload) and runs only where the CPU has AVX-512.
+enum class ForceIsa : int { base = 0, avx512 = 1 };
+inline constexpr int kNumForceIsas = 2;
+const char* force_isa_name(ForceIsa isa);
+bool force_isa_available(ForceIsa isa);  // built in and supported by this CPU
+ForceIsa force_isa();                    // the one contact_forces uses (default: the best available)
+bool set_force_isa(ForceIsa isa);        // false (and nothing changes) when it is not available
+
+// One instance per instruction set (forces.cpp compiled once for each).
+namespace force_base {
+void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
+                    const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                    real* fwall_z, bool on_device);
+}
+namespace force_avx512 {
+void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
+                    const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                    real* fwall_z, bool on_device);
+}
+
 }  // namespace tapdem

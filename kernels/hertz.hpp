@@ -34,9 +34,14 @@ struct ContactResult {
   real ftx, fty, ftz;   // tangential force on grain i
 };
 
+// Every choice is a select between values. Scalar code skips the work of a side that is not
+// taken; with Branchless both sides are computed (an unselected one may be inf or NaN, and no value
+// of it survives), so a vectorised loop over contacts needs no masks and agrees bitwise with the
+// scalar one.
+//
 // n: unit normal pointing from the partner to grain i; v*: velocity of i's contact point relative
 // to the partner's (already including the rotational part); xi: history, updated in place.
-template <TangentialMode Mode>
+template <TangentialMode Mode, bool Branchless = false>
 inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star, real m_star,
                                    real nx, real ny, real nz, real vx, real vy, real vz,
                                    real& xix, real& xiy, real& xiz, real dt) {
@@ -61,12 +66,14 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
     sz -= sn * nz;
     if constexpr (Mode == TangentialMode::capped) {
       const real new2 = sx * sx + sy * sy + sz * sz;
-      if (new2 > real(0)) {
-        const real scale = std::sqrt(old2 / new2);
-        sx *= scale;
-        sy *= scale;
-        sz *= scale;
+      real scale = real(1);
+      if (Branchless || new2 > real(0)) {
+        const real rescale = std::sqrt(old2 / new2);  // inf or NaN for new2 = 0: not selected
+        scale = new2 > real(0) ? rescale : real(1);
       }
+      sx *= scale;
+      sy *= scale;
+      sz *= scale;
     }
     const real k_t = real(8) * p.g_star * sq;
     const real gamma_t = gamma_n * p.t_ratio;
@@ -75,18 +82,21 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
       real ftx = -k_t * sx - gamma_t * vtx, fty = -k_t * sy - gamma_t * vty,
            ftz = -k_t * sz - gamma_t * vtz;
       const real f2 = ftx * ftx + fty * fty + ftz * ftz;
-      if (f2 > f_lim * f_lim) {
-        // Sliding: the whole tangential force sits on the Coulomb cone; the spring keeps what
-        // the damping does not take, so the contact resumes sticking without a jump.
-        const real ratio = f_lim / std::sqrt(f2);
-        ftx *= ratio;
-        fty *= ratio;
-        ftz *= ratio;
-        const real inv_kt = real(1) / k_t;
-        sx = -(ftx + gamma_t * vtx) * inv_kt;
-        sy = -(fty + gamma_t * vty) * inv_kt;
-        sz = -(ftz + gamma_t * vtz) * inv_kt;
+      // Sliding: the whole tangential force sits on the Coulomb cone; the spring keeps what the
+      // damping does not take, so the contact resumes sticking without a jump.
+      const bool slide = f2 > f_lim * f_lim;
+      real ratio = real(1), inv_kt = real(0);
+      if (Branchless || slide) {
+        const real cap = f_lim / std::sqrt(f2);
+        ratio = slide ? cap : real(1);
+        inv_kt = real(1) / k_t;
       }
+      ftx *= ratio;
+      fty *= ratio;
+      ftz *= ratio;
+      sx = slide ? -(ftx + gamma_t * vtx) * inv_kt : sx;
+      sy = slide ? -(fty + gamma_t * vty) * inv_kt : sy;
+      sz = slide ? -(ftz + gamma_t * vtz) * inv_kt : sz;
       r.ftx = ftx;
       r.fty = fty;
       r.ftz = ftz;
@@ -95,23 +105,22 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
       // force alone; only a sticking one adds the tangential damping, uncapped.
       real fsx = -k_t * sx, fsy = -k_t * sy, fsz = -k_t * sz;
       const real f2 = fsx * fsx + fsy * fsy + fsz * fsz;
-      if (f2 > f_lim * f_lim) {
-        const real ratio = f_lim / std::sqrt(f2);
-        fsx *= ratio;
-        fsy *= ratio;
-        fsz *= ratio;
-        const real inv_kt = real(1) / k_t;
-        sx = -fsx * inv_kt;
-        sy = -fsy * inv_kt;
-        sz = -fsz * inv_kt;
-        r.ftx = fsx;
-        r.fty = fsy;
-        r.ftz = fsz;
-      } else {
-        r.ftx = fsx - gamma_t * vtx;
-        r.fty = fsy - gamma_t * vty;
-        r.ftz = fsz - gamma_t * vtz;
+      const bool slide = f2 > f_lim * f_lim;
+      real ratio = real(1), inv_kt = real(0);
+      if (Branchless || slide) {
+        const real cap = f_lim / std::sqrt(f2);
+        ratio = slide ? cap : real(1);
+        inv_kt = real(1) / k_t;
       }
+      fsx *= ratio;
+      fsy *= ratio;
+      fsz *= ratio;
+      sx = slide ? -fsx * inv_kt : sx;
+      sy = slide ? -fsy * inv_kt : sy;
+      sz = slide ? -fsz * inv_kt : sz;
+      r.ftx = slide ? fsx : fsx - gamma_t * vtx;
+      r.fty = slide ? fsy : fsy - gamma_t * vty;
+      r.ftz = slide ? fsz : fsz - gamma_t * vtz;
     }
     xix = sx;
     xiy = sy;

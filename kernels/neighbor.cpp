@@ -210,36 +210,106 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
   return most;
 }
 
-index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv, bool on_device) {
+index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv,
+                   index_t* npairs, bool on_device) {
   (void)on_device;
   const index_t n = p.n, stride = nl.stride;
   const index_t* id = p.id;
   const index_t *cnt = nl.count, *idx = nl.index, *pid = nl.partner_id;
-  index_t *lower = pv.lower, *mirror = pv.mirror;
-  index_t missing = 0;
-  TAPDEM_PARALLEL_FOR_MAX(on_device, missing)
+  index_t *lower = pv.lower, *offset = pv.offset, *pair = pv.pair;
+  index_t *first = pv.first, *second = pv.second, *slot = pv.slot;
+
+  TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
     const index_t row = i * stride, m = cnt[i], me = id[i];
     index_t lo = 0;
     while (lo < m && pid[row + lo] < me) ++lo;
     lower[i] = lo;
+  }
+
+  // Compact pairs are numbered grain by grain: one exclusive scan of the upper-slot counts, once
+  // per rebuild, so a single thread keeps it simple and exact (as the cell scan does).
+  index_t total = 0;
+#if TAPDEM_OFFLOAD
+#pragma omp target if(target: on_device) map(tofrom: total)
+#endif
+  {
+    index_t s = 0;
+    for (index_t i = 0; i < n; ++i) {
+      offset[i] = s;
+      s += cnt[i] - lower[i];
+    }
+    total = s;
+  }
+  *npairs = total;
+
+  index_t missing = 0;
+  TAPDEM_PARALLEL_FOR_MAX(on_device, missing)
+  for (index_t i = 0; i < n; ++i) {
+    const index_t row = i * stride, m = cnt[i], me = id[i], lo = lower[i];
     index_t bad = 0;
-    for (index_t s = 0; s < m; ++s) {
+    for (index_t s = 0; s < lo; ++s) {
+      // The pair belongs to the partner: binary search for me in its row (sorted by partner id).
       const index_t j = idx[row + s], jrow = j * stride;
-      // Binary search for me in j's row (sorted by partner id).
       index_t a = 0, b = cnt[j];
       while (a < b) {
         const index_t c = (a + b) / 2;
         if (pid[jrow + c] < me) a = c + 1;
         else b = c;
       }
-      const bool found = a < cnt[j] && pid[jrow + a] == me;
-      mirror[row + s] = found ? jrow + a : -1;
+      const bool found = a < cnt[j] && pid[jrow + a] == me && a >= lower[j];
+      pair[row + s] = found ? offset[j] + (a - lower[j]) : 0;
       bad += found ? 0 : 1;
+    }
+    for (index_t s = lo; s < m; ++s) {
+      const index_t k = offset[i] + (s - lo);
+      pair[row + s] = k;
+      first[k] = i;
+      second[k] = idx[row + s];
+      slot[k] = row + s;
+    }
+    // Every upper slot must be listed back by its partner too, or the partner misses the force.
+    for (index_t s = lo; s < m; ++s) {
+      const index_t j = idx[row + s];
+      index_t a = 0, b = cnt[j];
+      while (a < b) {
+        const index_t c = (a + b) / 2;
+        if (pid[j * stride + c] < me) a = c + 1;
+        else b = c;
+      }
+      bad += (a < cnt[j] && pid[j * stride + a] == me) ? 0 : 1;
     }
     missing = std::max(missing, bad);
   }
   return missing;
+}
+
+void pair_history_from_slots(const NeighborView& nl, const PairView& pv, bool on_device) {
+  (void)on_device;
+  const index_t np = pv.npairs;
+  const index_t* slot = pv.slot;
+  const real *sx = nl.xi_x, *sy = nl.xi_y, *sz = nl.xi_z;
+  real *px = pv.xi_x, *py = pv.xi_y, *pz = pv.xi_z;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < np; ++k) {
+    px[k] = sx[slot[k]];
+    py[k] = sy[slot[k]];
+    pz[k] = sz[slot[k]];
+  }
+}
+
+void pair_history_to_slots(const NeighborView& nl, const PairView& pv, bool on_device) {
+  (void)on_device;
+  const index_t np = pv.npairs;
+  const index_t* slot = pv.slot;
+  real *sx = nl.xi_x, *sy = nl.xi_y, *sz = nl.xi_z;
+  const real *px = pv.xi_x, *py = pv.xi_y, *pz = pv.xi_z;
+  TAPDEM_PARALLEL_FOR(on_device)
+  for (index_t k = 0; k < np; ++k) {
+    sx[slot[k]] = px[k];
+    sy[slot[k]] = py[k];
+    sz[slot[k]] = pz[k];
+  }
 }
 
 void mark_reference_positions(const ParticleView& p, bool on_device) {

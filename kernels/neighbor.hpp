@@ -44,9 +44,17 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
                         const NeighborView& old, const NeighborView& fresh, bool history,
                         bool on_device);
 
-// Fills pv.lower and pv.mirror for the list `nl` (rows sorted by partner id, the list symmetric).
-// Returns the most slots of one grain whose partner does not list it back (0 unless corrupted).
-index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv, bool on_device);
+// Fills pv.lower, pv.offset, pv.pair and the compact pair list (first, second, slot) for the list
+// `nl` (rows sorted by partner id, the list symmetric); *npairs gets the number of pairs, at most
+// the number of slots. Returns the most slots of one grain whose partner does not list it back
+// (0 unless corrupted).
+index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv,
+                   index_t* npairs, bool on_device);
+
+// Copies the tangential history of every pair between its slot in the neighbor list and the
+// compact pair list: into the pairs after linking, back into the slots before anything reads them.
+void pair_history_from_slots(const NeighborView& nl, const PairView& pv, bool on_device);
+void pair_history_to_slots(const NeighborView& nl, const PairView& pv, bool on_device);
 
 // Records the current positions as the reference for the skin test.
 void mark_reference_positions(const ParticleView& p, bool on_device);

@@ -32,16 +32,25 @@ struct NeighborView {
 };
 
 // Newton's third law without atomics: each pair's force is computed once, by the grain with the
-// lower id (its "upper" slots, partner id above its own), into per-slot scratch; every grain then
-// sums its slots in partner-id order, reading a lower partner's result through `mirror`. The sums
-// are bitwise those of evaluating every pair from both sides (the contact law is antisymmetric).
+// lower id (its "upper" slots, partner id above its own). Those pairs form one compact list, built
+// at each neighbor rebuild, so the force loop runs over contiguous pairs (SIMD lanes, GPU threads)
+// instead of padded rows. Every grain then sums its slots in partner-id order, reading each pair's
+// result through `pair`. The sums are bitwise those of evaluating every pair from both sides (the
+// contact law is antisymmetric).
 struct PairView {
   index_t stride = 0;
+  index_t npairs = 0;           // pairs in the compact list
   index_t *lower = nullptr;     // [n] slots of grain i with partner id below id_i (they come first)
-  index_t *mirror = nullptr;    // [n*stride] slot of grain i in its partner's row
-  std::int8_t *touch = nullptr; // [n*stride] upper slot in contact this step
-  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // [n*stride] force on the slot's owner
-  real *cx = nullptr, *cy = nullptr, *cz = nullptr;  // [n*stride] n x F_t (torque / -r_self)
+  index_t *offset = nullptr;    // [n] first compact pair of grain i (its upper slots, in order)
+  index_t *pair = nullptr;      // [n*stride] compact pair of each slot (either side)
+  index_t *first = nullptr, *second = nullptr;  // [npairs] the pair's lower-id and higher-id grain
+  index_t *slot = nullptr;      // [npairs] the pair's slot in its first grain's row (its history)
+  std::int8_t *touch = nullptr; // [npairs] in contact this step
+  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // [npairs] force on the first grain
+  real *cx = nullptr, *cy = nullptr, *cz = nullptr;  // [npairs] n x F_t (torque / -r_self)
+  // [npairs] tangential history of each pair while the list stands, contiguous for the force loop;
+  // the neighbor list's slots (xi_x of NeighborView) get it back before a rebuild or a host read.
+  real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;
 };
 
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.

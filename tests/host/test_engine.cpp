@@ -9,6 +9,7 @@
 #include "host/errors.hpp"
 #include "host/pour.hpp"
 #include "host/system.hpp"
+#include "kernels/forces.hpp"
 
 namespace tapdem {
 namespace {
@@ -186,6 +187,37 @@ TEST(Engine, OneAndTwoThreadsGiveIdenticalTrajectories) {
   std::cout << "[engine] 1 vs 2 threads after 6000 steps: " << differ << " of " << a.size()
             << " values differ (tolerance 0, bitwise)\n";
   EXPECT_EQ(differ, 0u);
+}
+
+// The force loop's instruction-set instances (scalar with branches, AVX-512 with selects) over a
+// dropped and tapped pile with each tangential law: the vector one must not change a single bit.
+std::vector<double> run_pile_isa(ForceIsa isa, double mu, bool liggghts) {
+  const ForceIsa before = force_isa();
+  EXPECT_TRUE(set_force_isa(isa));
+  EngineConfig c = paper_config(mu, 0.5);
+  c.liggghts_tangential = liggghts;
+  c.container_radius = 0.005;
+  System s(c, lattice_column(bidisperse(400), c.container_radius, 0.0, 1.1e-3, 21));
+  s.run(3000);
+  s.start_tap(0.001, kOmega);
+  s.run(3000);
+  set_force_isa(before);
+  return state_by_id(s);
+}
+
+TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
+  if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
+  struct Law { const char* name; double mu; bool liggghts; };
+  for (const Law law : {Law{"capped", 0.5, false}, Law{"liggghts", 0.5, true}, Law{"frictionless", 0.0, false}}) {
+    const auto a = run_pile_isa(ForceIsa::base, law.mu, law.liggghts);
+    const auto b = run_pile_isa(ForceIsa::avx512, law.mu, law.liggghts);
+    ASSERT_EQ(a.size(), b.size());
+    std::size_t differ = 0;
+    for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+    std::cout << "[engine] " << law.name << " law, base vs avx512 force loop after a pour and a tap (6000 steps): "
+              << differ << " of " << a.size() << " values differ (tolerance 0, bitwise)\n";
+    EXPECT_EQ(differ, 0u) << law.name;
+  }
 }
 
 TEST(Engine, HistorySurvivesReorderingBitwise) {

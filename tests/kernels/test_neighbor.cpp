@@ -176,5 +176,59 @@ TEST(NeighborList, HistoryCarriedOverByPartnerId) {
   EXPECT_EQ(fresh, 2);    // the new pair (5,0) both ways
 }
 
+// The compact pair list that the force loop runs over: every listed pair exactly once, owned by its
+// lower-id grain, and every slot of both grains pointing at it; histories survive the round trip
+// between slots and pairs.
+TEST(NeighborList, CompactPairsCoverEverySlotOnce) {
+  Cloud c;
+  std::mt19937_64 gen(5);
+  std::uniform_real_distribution<double> u(-0.004, 0.004), uz(0, 0.01), ur(0.0004, 0.0006);
+  for (int i = 0; i < 800; ++i) c.add(u(gen), u(gen), uz(gen), ur(gen), (i * 389) % 800);
+  const index_t n = static_cast<index_t>(c.x.size()), stride = 64;
+  Lists old(n, stride), fresh(n, stride);
+  ASSERT_LE(build(c, 0.0002, old, fresh), stride);
+  const std::size_t slots = static_cast<std::size_t>(n) * stride, cap = slots / 2 + 1;
+  std::vector<index_t> lower(n), offset(n), pair(slots), first(cap), second(cap), slot(cap);
+  std::vector<real> px(cap), py(cap), pz(cap);
+  PairView pv;
+  pv.stride = stride;
+  pv.lower = lower.data(); pv.offset = offset.data(); pv.pair = pair.data();
+  pv.first = first.data(); pv.second = second.data(); pv.slot = slot.data();
+  pv.xi_x = px.data(); pv.xi_y = py.data(); pv.xi_z = pz.data();
+  index_t np = -1;
+  ParticleView p = c.view();
+  EXPECT_EQ(link_pairs(p, fresh.view(), pv, &np, false), 0);
+  pv.npairs = np;
+  long listed = 0;
+  for (index_t i = 0; i < n; ++i) listed += fresh.count[i];
+  EXPECT_EQ(2L * np, listed);
+  std::vector<int> refs(static_cast<std::size_t>(np), 0);
+  long wrong = 0;
+  for (index_t i = 0; i < n; ++i)
+    for (index_t s = 0; s < fresh.count[i]; ++s) {
+      const index_t k = pair[i * stride + s], j = fresh.index[i * stride + s];
+      if (k < 0 || k >= np) { ++wrong; continue; }
+      ++refs[static_cast<std::size_t>(k)];
+      const bool owner = c.id[i] < c.id[j];
+      if (owner ? !(first[k] == i && second[k] == j && slot[k] == i * stride + s)
+                : !(first[k] == j && second[k] == i))
+        ++wrong;
+      if ((s < lower[i]) == owner) ++wrong;  // a row's lower-id partners come first
+    }
+  const long not_twice = std::count_if(refs.begin(), refs.end(), [](int r) { return r != 2; });
+  std::cout << "[neighbor] compact pairs: " << np << " pairs for " << listed << " slots; slots pointing "
+            << "wrong " << wrong << ", pairs not referenced from both sides " << not_twice << " (tolerance 0)\n";
+  EXPECT_EQ(wrong, 0);
+  EXPECT_EQ(not_twice, 0);
+  // Tag each owner slot, copy into the pairs, clear the slots, copy back.
+  for (index_t k = 0; k < np; ++k) fresh.hx[slot[k]] = real(k + 1);
+  pair_history_from_slots(fresh.view(), pv, false);
+  std::fill(fresh.hx.begin(), fresh.hx.end(), real(0));
+  pair_history_to_slots(fresh.view(), pv, false);
+  long lost = 0;
+  for (index_t k = 0; k < np; ++k) lost += px[k] != real(k + 1) || fresh.hx[slot[k]] != real(k + 1);
+  EXPECT_EQ(lost, 0);
+}
+
 }  // namespace
 }  // namespace tapdem

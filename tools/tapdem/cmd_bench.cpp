@@ -30,6 +30,7 @@
 #include "host/runner.hpp"
 #include "host/scene.hpp"
 #include "host/system.hpp"
+#include "kernels/forces.hpp"
 #include "tools/tapdem/commands.hpp"
 
 namespace {
@@ -527,6 +528,7 @@ int bench(const Options& o) {
     j += ", \"threads_used\": " + std::to_string(threads_used);
     j += ", \"device\": " + json_string(device ? "gpu" : "host");
     j += ", \"real\": " + json_string(real_name);
+    j += ", \"force_isa\": " + json_string(device ? "device" : force_isa_name(force_isa()));
     j += ", \"liggghts_tangential\": " + std::string(scene.liggghts_tangential ? "true" : "false");
     j += ", \"zero_history\": " + std::string(o.zero_history ? "true" : "false");
     j += ", \"memory_bytes_per_grain\": " + json_number(mem);
@@ -563,8 +565,9 @@ int bench(const Options& o) {
     std::cout << j << std::endl;
     return kExitOk;
   }
-  std::printf("tapdem bench: scene %s, %lld grains, %s, %s, %d thread(s) (%d used by the engine)\n", scene.name.c_str(),
-              static_cast<long long>(n), real_name, device ? "GPU" : "host", threads, threads_used);
+  std::printf("tapdem bench: scene %s, %lld grains, %s, %s (force loop: %s), %d thread(s) (%d used by the engine)\n",
+              scene.name.c_str(), static_cast<long long>(n), real_name, device ? "GPU" : "host",
+              device ? "device" : force_isa_name(force_isa()), threads, threads_used);
   std::printf("pile: %s, poured in %.4g s simulated (%lld steps, %.3g s wall), bulk phi %.5f over %d grains\n",
               pile.cached ? "cached" : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
               pile.pour_wall_s, phi_pour.phi, phi_pour.grains);

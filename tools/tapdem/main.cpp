@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "host/errors.hpp"
+#include "kernels/forces.hpp"
 #include "tools/tapdem/commands.hpp"
 
 namespace tapdem::cli {
@@ -15,6 +16,26 @@ std::vector<Command>& registry() {
 }
 }  // namespace tapdem::cli
 
+namespace {
+void select_force_isa(const std::string& name) {
+  using namespace tapdem;
+  if (name == "auto") return;
+  std::string have;
+  for (int k = 0; k < kNumForceIsas; ++k) {
+    const auto isa = static_cast<ForceIsa>(k);
+    if (name == force_isa_name(isa)) {
+      if (set_force_isa(isa)) return;
+      break;
+    }
+  }
+  for (int k = 0; k < kNumForceIsas; ++k)
+    if (force_isa_available(static_cast<ForceIsa>(k)))
+      have += std::string(have.empty() ? "" : ", ") + force_isa_name(static_cast<ForceIsa>(k));
+  throw InputError("--isa (or TAPDEM_ISA) = " + name + ": must be auto or an instruction set this build and CPU " +
+                   "have (" + have + ")");
+}
+}  // namespace
+
 int main(int argc, char** argv) {
   using namespace tapdem;
   CLI::App app{"tapdem: DEM of tapped granular piles and the analysis of their settled frames"};
@@ -22,6 +43,13 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", std::string("tapdem ") + TAPDEM_VERSION);
   auto& cmds = cli::registry();
   std::sort(cmds.begin(), cmds.end(), [](auto& a, auto& b) { return a.order < b.order; });
+  std::string isa = "auto";
+  app.add_option("--isa", isa,
+                 "contact-force instruction set: auto (the best this CPU has), base or avx512; every one gives "
+                 "the same numbers")
+      ->envname("TAPDEM_ISA")
+      ->capture_default_str();
+  app.fallthrough();  // `tapdem bench --isa base ...` as well as `tapdem --isa base bench ...`
   std::function<int()> action;
   for (auto& c : cmds) {
     CLI::App* sub = app.add_subcommand(c.name, c.help);
@@ -35,6 +63,7 @@ int main(int argc, char** argv) {
     return rc == 0 ? 0 : kExitBadInput;
   }
   try {
+    select_force_isa(isa);
     return action ? action() : kExitBadInput;
   } catch (const InputError& e) {
     std::cerr << "tapdem: error: " << e.what() << "\n";

@@ -1,0 +1,63 @@
+// Picks the contact-force instance for this CPU once, so one binary runs everywhere and uses AVX-512
+// where the CPU has it; tests and benchmarks can force an instance to compare them.
+#include "forces.hpp"
+
+namespace tapdem {
+
+namespace {
+
+bool cpu_has(ForceIsa isa) {
+  switch (isa) {
+    case ForceIsa::base:
+      return true;
+    case ForceIsa::avx512:
+#if TAPDEM_HAVE_FORCE_AVX512
+      // The x86-64-v4 set the instance is compiled for (libgcc also checks that the OS saves the
+      // AVX-512 registers).
+      __builtin_cpu_init();
+      return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+             __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq") &&
+             __builtin_cpu_supports("avx512cd");
+#else
+      return false;
+#endif
+  }
+  return false;
+}
+
+ForceIsa best_isa() { return cpu_has(ForceIsa::avx512) ? ForceIsa::avx512 : ForceIsa::base; }
+
+ForceIsa g_isa = best_isa();
+
+}  // namespace
+
+const char* force_isa_name(ForceIsa isa) {
+  switch (isa) {
+    case ForceIsa::base: return "base";
+    case ForceIsa::avx512: return "avx512";
+  }
+  return "?";
+}
+
+bool force_isa_available(ForceIsa isa) { return cpu_has(isa); }
+
+ForceIsa force_isa() { return g_isa; }
+
+bool set_force_isa(ForceIsa isa) {
+  if (!cpu_has(isa)) return false;
+  g_isa = isa;
+  return true;
+}
+
+void contact_forces(const Features& f, const ParticleView& p, const NeighborView& nl,
+                    const PairView& pv, const WallHistoryView& wh, const ContainerState& box,
+                    const ForceParams& prm, real* fwall_z, bool on_device) {
+#if TAPDEM_HAVE_FORCE_AVX512
+  // Only host builds have the vector instance (an offload build runs its one instance everywhere).
+  if (g_isa == ForceIsa::avx512)
+    return force_avx512::contact_forces(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+#endif
+  force_base::contact_forces(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+}
+
+}  // namespace tapdem

@@ -254,7 +254,6 @@ void System::map_to_device() {
   }
   for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
     dev_enter(*v);
-  dev_enter(pair_touch_);
   for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
   for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_enter(*v);
   mapped_ = true;
@@ -275,7 +274,6 @@ void System::unmap_from_device() {
   }
   for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
     dev_exit(*v);
-  dev_exit(pair_touch_);
   for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
   for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_exit(*v);
   mapped_ = false;
@@ -328,7 +326,6 @@ std::size_t System::buffer_bytes() const {
   for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
                         &reduce_partial_, &label_partial_})
     add(*v);
-  add(pair_touch_);
   for (int k = 0; k < 2; ++k) {
     for (const auto* v : {&nl_count_[k], &nl_index_[k], &nl_pid_[k]}) add(*v);
     for (const auto* v : {&nl_xi_x_[k], &nl_xi_y_[k], &nl_xi_z_[k]}) add(*v);
@@ -497,7 +494,6 @@ PairView System::pairview() {
   v.first = pair_first_.data();
   v.second = pair_second_.data();
   v.slot = pair_slot_.data();
-  v.touch = pair_touch_.data();
   v.fx = pair_fx_.data(); v.fy = pair_fy_.data(); v.fz = pair_fz_.data();
   v.cx = pair_cx_.empty() ? nullptr : pair_cx_.data();
   v.cy = pair_cy_.empty() ? nullptr : pair_cy_.data();
@@ -518,7 +514,6 @@ void System::link_pair_scratch() {
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_exit(*v);
-      dev_exit(pair_touch_);
       for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
       for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_exit(*v);
     }
@@ -526,14 +521,12 @@ void System::link_pair_scratch() {
     pair_offset_.assign(static_cast<std::size_t>(n_), 0);
     pair_index_.assign(slots, 0);
     for (auto* v : {&pair_first_, &pair_second_, &pair_slot_}) v->assign(pairs, 0);
-    pair_touch_.assign(pairs, 0);
     for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(pairs, 0);
     for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? pairs : 0, 0);
     for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);
-      dev_enter(pair_touch_);
       for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
       for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_enter(*v);
     }

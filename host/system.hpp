@@ -224,7 +224,6 @@ class System {
   // Per-slot scratch of the current list's pair forces (see PairView).
   std::vector<index_t> pair_lower_, pair_offset_, pair_index_, pair_first_, pair_second_, pair_slot_;
   index_t npairs_ = 0;
-  std::vector<std::int8_t> pair_touch_;
   std::vector<real> pair_fx_, pair_fy_, pair_fz_, pair_cx_, pair_cy_, pair_cz_;
   std::vector<real> pair_xi_x_, pair_xi_y_, pair_xi_z_;
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;

@@ -43,7 +43,6 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const index_t *lower = pv.lower, *pair = pv.pair;
   const index_t *first = pv.first, *second = pv.second;
   const index_t np = pv.npairs;
-  std::int8_t* touch = pv.touch;
   real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
   real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
   real* fwz = fwall_z;
@@ -56,9 +55,10 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const ContainerState bx = box;  // by value: each pile's floor, lid and velocity
   const index_t* pile = p.pile;
 
-  // Pass 1: every pair once, over the compact list. The scalar build skips a pair out of contact
-  // (a broken contact forgets its tangential spring); the vector build evaluates it like the others
-  // and replaces its results by zeros, so its loop has no branches and vectorises with gathers.
+  // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results (and a
+  // broken contact forgets its tangential spring): the scalar build skips its law, the vector build
+  // evaluates it like the others and selects the zeros, so its loop has no branches and vectorises
+  // with gathers.
 #if TAPDEM_FORCE_VECTOR
   TAPDEM_PARALLEL_FOR_SIMD(on_device)
 #else
@@ -73,8 +73,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     const bool on = r2 < rsum * rsum;
     if constexpr (!kVector) {
       if (!on) {
-        touch[k] = 0;
+        pfx[k] = pfy[k] = pfz[k] = real(0);
         if constexpr (kFriction) {
+          pcx[k] = pcy[k] = pcz[k] = real(0);
           if (history_set(hx[k], hy[k], hz[k])) hx[k] = hy[k] = hz[k] = real(0);
         }
         continue;
@@ -112,7 +113,6 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     }
     const ContactResult c = hertz_mindlin<Mode, kVector>(gg, delta, r_star, m_star, nx, ny, nz, ux,
                                                          uy, uz, xix, xiy, xiz, dt);
-    touch[k] = on ? 1 : 0;
     pfx[k] = on ? c.fn * nx + c.ftx : real(0);
     pfy[k] = on ? c.fn * ny + c.fty : real(0);
     pfz[k] = on ? c.fn * nz + c.ftz : real(0);
@@ -127,7 +127,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   }
 
   // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
-  // reading every result through its slot's compact pair, then its walls.
+  // reading every result through its slot's compact pair, then its walls. Pairs out of contact add
+  // zeros: a test per slot cost more than the additions (docs/performance.md).
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
     const real xi = x[i], yi = y[i], zi = z[i];
@@ -147,7 +148,6 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     const index_t row = i * stride, m = cnt[i], lo = lower[i];
     for (index_t s = 0; s < lo; ++s) {
       const index_t k = pair[row + s];
-      if (!touch[k]) continue;
       sfx -= pfx[k];
       sfy -= pfy[k];
       sfz -= pfz[k];
@@ -159,7 +159,6 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     }
     for (index_t s = lo; s < m; ++s) {
       const index_t k = pair[row + s];
-      if (!touch[k]) continue;
       sfx += pfx[k];
       sfy += pfy[k];
       sfz += pfz[k];

@@ -35,8 +35,9 @@ struct NeighborView {
 // lower id (its "upper" slots, partner id above its own). Those pairs form one compact list, built
 // at each neighbor rebuild, so the force loop runs over contiguous pairs (SIMD lanes, GPU threads)
 // instead of padded rows. Every grain then sums its slots in partner-id order, reading each pair's
-// result through `pair`. The sums are bitwise those of evaluating every pair from both sides (the
-// contact law is antisymmetric).
+// result through `pair`; a pair out of contact contributes zeros, so the sum needs no test. The sums
+// are bitwise those of evaluating every pair from both sides (the contact law is antisymmetric), up
+// to the sign of a sum that is exactly zero.
 struct PairView {
   index_t stride = 0;
   index_t npairs = 0;           // pairs in the compact list
@@ -45,8 +46,7 @@ struct PairView {
   index_t *pair = nullptr;      // [n*stride] compact pair of each slot (either side)
   index_t *first = nullptr, *second = nullptr;  // [npairs] the pair's lower-id and higher-id grain
   index_t *slot = nullptr;      // [npairs] the pair's slot in its first grain's row (its history)
-  std::int8_t *touch = nullptr; // [npairs] in contact this step
-  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // [npairs] force on the first grain
+  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // [npairs] force on the first grain (0: no contact)
   real *cx = nullptr, *cy = nullptr, *cz = nullptr;  // [npairs] n x F_t (torque / -r_self)
   // [npairs] tangential history of each pair while the list stands, contiguous for the force loop;
   // the neighbor list's slots (xi_x of NeighborView) get it back before a rebuild or a host read.

@@ -95,5 +95,17 @@ TEST(CliCheck, BadSceneExitsTwoNamingTheKeyAndNothingIsWritten) {
   EXPECT_EQ(listing(std::string(TAPDEM_SOURCE_DIR) + "/scenes"), src_before);
 }
 
+// The force-loop switch: an unknown instruction set exits 2 naming the option, the value and what
+// this build and CPU have; a known one runs (on either side of the subcommand, or from TAPDEM_ISA).
+TEST(CliCheck, ForceInstructionSetIsValidated) {
+  TempDir dir;
+  const Result bad = run("--isa sse9 check '" + kPaper + "'", dir.path());
+  EXPECT_EQ(bad.rc, 2);
+  EXPECT_NE(bad.out.find("--isa (or TAPDEM_ISA) = sse9: must be auto or an instruction set this build and CPU have (base"),
+            std::string::npos) << bad.out;
+  EXPECT_EQ(run("check '" + kPaper + "' --isa base", dir.path()).rc, 0);
+  EXPECT_EQ(run("check '" + kPaper + "' --isa auto", dir.path()).rc, 0);
+}
+
 }  // namespace
 }  // namespace tapdem

@@ -488,6 +488,7 @@ PairView System::pairview() {
   PairView v;
   v.stride = stride_[cur_];
   v.npairs = npairs_;
+  v.capacity = static_cast<index_t>(pair_first_.size());
   v.lower = pair_lower_.data();
   v.offset = pair_offset_.data();
   v.pair = pair_index_.data();

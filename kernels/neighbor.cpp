@@ -218,6 +218,7 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
   const index_t *cnt = nl.count, *idx = nl.index, *pid = nl.partner_id;
   index_t *lower = pv.lower, *offset = pv.offset, *pair = pv.pair;
   index_t *first = pv.first, *second = pv.second, *slot = pv.slot;
+  const index_t cap = pv.capacity;
 
   TAPDEM_PARALLEL_FOR(on_device)
   for (index_t i = 0; i < n; ++i) {
@@ -264,6 +265,7 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
     for (index_t s = lo; s < m; ++s) {
       const index_t k = offset[i] + (s - lo);
       pair[row + s] = k;
+      if (k >= cap) continue;  // only a corrupted (asymmetric) list gets here; the caller reports it
       first[k] = i;
       second[k] = idx[row + s];
       slot[k] = row + s;

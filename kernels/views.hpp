@@ -41,6 +41,7 @@ struct NeighborView {
 struct PairView {
   index_t stride = 0;
   index_t npairs = 0;           // pairs in the compact list
+  index_t capacity = 0;         // length of the [npairs] buffers (a symmetric list needs slots / 2)
   index_t *lower = nullptr;     // [n] slots of grain i with partner id below id_i (they come first)
   index_t *offset = nullptr;    // [n] first compact pair of grain i (its upper slots, in order)
   index_t *pair = nullptr;      // [n*stride] compact pair of each slot (either side)

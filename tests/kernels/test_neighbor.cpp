@@ -192,6 +192,7 @@ TEST(NeighborList, CompactPairsCoverEverySlotOnce) {
   std::vector<real> px(cap), py(cap), pz(cap);
   PairView pv;
   pv.stride = stride;
+  pv.capacity = static_cast<index_t>(cap);
   pv.lower = lower.data(); pv.offset = offset.data(); pv.pair = pair.data();
   pv.first = first.data(); pv.second = second.data(); pv.slot = slot.data();
   pv.xi_x = px.data(); pv.xi_y = py.data(); pv.xi_z = pz.data();

@@ -39,15 +39,14 @@ inline bool g_host_parallel = true;
   TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device))
 #define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
   TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device) reduction(max: var) map(tofrom: var))
-#define TAPDEM_PARALLEL_FOR_SIMD(on_device) \
-  TAPDEM_PRAGMA_(omp target teams distribute parallel for simd if(target: on_device))
 #else
 #define TAPDEM_PARALLEL_FOR(on_device) \
   TAPDEM_PRAGMA_(omp parallel for schedule(static) if(::tapdem::g_host_parallel))
 #define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
   TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(max: var) if(::tapdem::g_host_parallel))
-// The same loop with its iterations spread over SIMD lanes too: only for bodies without
-// loop-carried dependences or reductions, so every lane computes what the scalar loop would.
+// The same loop with its iterations spread over SIMD lanes too (host builds only: the vector
+// force instance): only for bodies without loop-carried dependences or reductions, so every lane
+// computes what the scalar loop would.
 #define TAPDEM_PARALLEL_FOR_SIMD(on_device) \
   TAPDEM_PRAGMA_(omp parallel for simd schedule(static) if(::tapdem::g_host_parallel))
 

@@ -34,6 +34,22 @@ struct ContactResult {
   real ftx, fty, ftz;   // tangential force on grain i
 };
 
+// The Coulomb cap of a tangential force whose squared length is f2: returns whether the contact
+// slides and sets the factor that puts the force on the cone (1 when sticking) and 1/k_t for
+// the spring's new length (only read when sliding).
+template <bool Branchless>
+inline bool coulomb_cap(real f2, real f_lim, real k_t, real& ratio, real& inv_kt) {
+  const bool slide = f2 > f_lim * f_lim;
+  ratio = real(1);
+  inv_kt = real(0);
+  if (Branchless || slide) {
+    const real cap = f_lim / std::sqrt(f2);
+    ratio = slide ? cap : real(1);
+    inv_kt = real(1) / k_t;
+  }
+  return slide;
+}
+
 // Every choice is a select between values. Scalar code skips the work of a side that is not
 // taken; with Branchless both sides are computed (an unselected one may be inf or NaN, and no value
 // of it survives), so a vectorised loop over contacts needs no masks and agrees bitwise with the
@@ -84,13 +100,8 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
       const real f2 = ftx * ftx + fty * fty + ftz * ftz;
       // Sliding: the whole tangential force sits on the Coulomb cone; the spring keeps what the
       // damping does not take, so the contact resumes sticking without a jump.
-      const bool slide = f2 > f_lim * f_lim;
-      real ratio = real(1), inv_kt = real(0);
-      if (Branchless || slide) {
-        const real cap = f_lim / std::sqrt(f2);
-        ratio = slide ? cap : real(1);
-        inv_kt = real(1) / k_t;
-      }
+      real ratio, inv_kt;
+      const bool slide = coulomb_cap<Branchless>(f2, f_lim, k_t, ratio, inv_kt);
       ftx *= ratio;
       fty *= ratio;
       ftz *= ratio;
@@ -105,13 +116,8 @@ inline ContactResult hertz_mindlin(const PairParams& p, real delta, real r_star,
       // force alone; only a sticking one adds the tangential damping, uncapped.
       real fsx = -k_t * sx, fsy = -k_t * sy, fsz = -k_t * sz;
       const real f2 = fsx * fsx + fsy * fsy + fsz * fsz;
-      const bool slide = f2 > f_lim * f_lim;
-      real ratio = real(1), inv_kt = real(0);
-      if (Branchless || slide) {
-        const real cap = f_lim / std::sqrt(f2);
-        ratio = slide ? cap : real(1);
-        inv_kt = real(1) / k_t;
-      }
+      real ratio, inv_kt;
+      const bool slide = coulomb_cap<Branchless>(f2, f_lim, k_t, ratio, inv_kt);
       fsx *= ratio;
       fsy *= ratio;
       fsz *= ratio;

@@ -249,8 +249,9 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
   for (index_t i = 0; i < n; ++i) {
     const index_t row = i * stride, m = cnt[i], me = id[i], lo = lower[i];
     index_t bad = 0;
-    for (index_t s = 0; s < lo; ++s) {
-      // The pair belongs to the partner: binary search for me in its row (sorted by partner id).
+    for (index_t s = 0; s < m; ++s) {
+      // Every partner must list me back, or it misses the force: binary search for me in its
+      // row (sorted by partner id). A lower partner owns the pair: the slot points at its copy.
       const index_t j = idx[row + s], jrow = j * stride;
       index_t a = 0, b = cnt[j];
       while (a < b) {
@@ -258,28 +259,18 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
         if (pid[jrow + c] < me) a = c + 1;
         else b = c;
       }
-      const bool found = a < cnt[j] && pid[jrow + a] == me && a >= lower[j];
-      pair[row + s] = found ? offset[j] + (a - lower[j]) : 0;
+      const bool found = a < cnt[j] && pid[jrow + a] == me;
       bad += found ? 0 : 1;
-    }
-    for (index_t s = lo; s < m; ++s) {
+      if (s < lo) {
+        pair[row + s] = found && a >= lower[j] ? offset[j] + (a - lower[j]) : 0;
+        continue;
+      }
       const index_t k = offset[i] + (s - lo);
       pair[row + s] = k;
       if (k >= cap) continue;  // only a corrupted (asymmetric) list gets here; the caller reports it
       first[k] = i;
-      second[k] = idx[row + s];
+      second[k] = j;
       slot[k] = row + s;
-    }
-    // Every upper slot must be listed back by its partner too, or the partner misses the force.
-    for (index_t s = lo; s < m; ++s) {
-      const index_t j = idx[row + s];
-      index_t a = 0, b = cnt[j];
-      while (a < b) {
-        const index_t c = (a + b) / 2;
-        if (pid[j * stride + c] < me) a = c + 1;
-        else b = c;
-      }
-      bad += (a < cnt[j] && pid[j * stride + a] == me) ? 0 : 1;
     }
     missing = std::max(missing, bad);
   }

@@ -180,13 +180,13 @@ System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cf
   refresh_order();
   update_container();
   rebuild();
-  compute_forces();
   if (feat_.tally) {
     // Seed the trapezoid rule with the powers at t0 (a zero-length second half step).
     IntegrateParams zero = iprm_;
     zero.dt = 0;
-    TallyView tv = tview();
-    integrate_second_half(pview(), zero, &tv, fwall_z_.data(), box_, pile_.data(), on_device_);
+    forces_and_kick(zero);
+  } else {
+    compute_forces();
   }
 }
 
@@ -711,26 +711,27 @@ bool System::tap_finished() const {
 
 void System::compute_forces() {
   enter();
-  contact_forces(feat_, pview(), nview(cur_), pairview(), wview(), box_, fprm_, fwall_z_.data(), on_device_);
+  contact_forces(feat_, pview(), nview(cur_), pairview(), wview(), box_, fprm_, fwall_z_.data(), nullptr,
+                 on_device_);
+}
+
+void System::forces_and_kick(const IntegrateParams& prm) {
+  enter();
+  SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}};
+  contact_forces(feat_, pview(), nview(cur_), pairview(), wview(), box_, fprm_, fwall_z_.data(), &kick,
+                 on_device_);
 }
 
 void System::step() {
   enter();
-  ParticleView p = pview();
-  integrate_first_half(p, iprm_, on_device_);
+  const real moved2 = integrate_first_half(pview(), iprm_, on_device_);
   ++step_in_epoch_;
   ++stats_.steps;
   for (auto& m : motions_) ++m.steps;
   update_container();
   const real half = skin_ * real(0.5);
-  if (max_displacement2(p, on_device_) > half * half) rebuild();
-  compute_forces();
-  if (feat_.tally) {
-    TallyView tv = tview();
-    integrate_second_half(p, iprm_, &tv, fwall_z_.data(), box_, pile_.data(), on_device_);
-  } else {
-    integrate_second_half(p, iprm_, nullptr, nullptr, box_, pile_.data(), on_device_);
-  }
+  if (moved2 > half * half) rebuild();
+  forces_and_kick(iprm_);
   if (cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0) check_now();
 }
 

@@ -105,6 +105,8 @@ class System {
   double skin() const { return skin_; }
   // Bytes of every buffer the engine holds (host copies; the device holds the same again).
   std::size_t buffer_bytes() const;
+  // Pairs in the compact list (neighbors within the skin, each counted once).
+  index_t pair_count() const { return npairs_; }
   index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
@@ -169,6 +171,8 @@ class System {
 
   void force_rebuild() { rebuild(); }
   void compute_forces();  // contact forces for the current state (the step's middle part)
+  // Contact forces, then the second half step with these parameters (a step's second part).
+  void forces_and_kick(const IntegrateParams& prm);
   void check_now();  // health checks, throwing RuntimeFailure
 
  private:

@@ -7,6 +7,10 @@
 #include <cstdint>
 #include <type_traits>
 
+#if !TAPDEM_OFFLOAD
+#include <omp.h>
+#endif
+
 #ifndef TAPDEM_FORCE_NS
 #define TAPDEM_FORCE_NS force_base
 #endif
@@ -20,6 +24,13 @@ namespace {
 
 constexpr bool kVector = TAPDEM_FORCE_VECTOR != 0;
 
+// Pass 2's grain loop: a device loop under offload; on the host a thread's loop over its range.
+#if TAPDEM_OFFLOAD
+#define TAPDEM_GRAIN_LOOP(on_device) TAPDEM_PARALLEL_FOR(on_device)
+#else
+#define TAPDEM_GRAIN_LOOP(on_device)
+#endif
+
 // Whether a stored tangential displacement is anything but +0 in all three components: one integer
 // test where three float compares cost six branches (NaN checks) on every idle slot and wall.
 // A -0 counts as set and is cleared to +0, which no force can tell apart.
@@ -28,10 +39,50 @@ inline bool history_set(real a, real b, real c) {
   return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
 }
 
+// What the law needs of a pair's two grains: their separation, radii and summed inverse mass, the
+// relative velocity and (with friction) r_i w_i + r_j w_j, summed in an order-free way so the law
+// is antisymmetric: the partner's side would see exactly the opposite values.
+struct PairInput {
+  real dx, dy, dz, ri, rj, b, ux, uy, uz, ax, ay, az;
+};
+
+template <bool Poly, bool Friction>
+inline PairInput pair_input(index_t i, index_t j, const real* x, const real* y, const real* z,
+                            const real* vx, const real* vy, const real* vz, const real* wx,
+                            const real* wy, const real* wz, const real* rad, const real* inv_mass,
+                            real mono_r) {
+  PairInput in;
+  in.dx = x[i] - x[j];
+  in.dy = y[i] - y[j];
+  in.dz = z[i] - z[j];
+  in.ri = Poly ? rad[i] : mono_r;
+  in.rj = Poly ? rad[j] : mono_r;
+  in.b = Poly ? inv_mass[i] + inv_mass[j] : real(0);
+  in.ux = vx[i] - vx[j];
+  in.uy = vy[i] - vy[j];
+  in.uz = vz[i] - vz[j];
+  in.ax = in.ay = in.az = real(0);
+  if constexpr (Friction) {
+    in.ax = in.ri * wx[i] + in.rj * wx[j];
+    in.ay = in.ri * wy[i] + in.rj * wy[j];
+    in.az = in.ri * wz[i] + in.rj * wz[j];
+  }
+  return in;
+}
+
+// The vector instance reads its pairs' inputs from a staging block that a scalar loop fills: eight
+// scalar loads cost less than one 8-wide gather on the CPUs measured (docs/performance.md), and the
+// law's loop then loads its inputs contiguously.
+constexpr index_t kStage = 64;
+struct PairStage {
+  alignas(64) real dx[kStage], dy[kStage], dz[kStage], ux[kStage], uy[kStage], uz[kStage];
+  alignas(64) real ri[kStage], rj[kStage], b[kStage], ax[kStage], ay[kStage], az[kStage];
+};
+
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched, bool Tally>
 void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const PairView& pv,
-                         const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                         real* fwall_z, bool on_device) {
+                         const WallHistoryView& wh, const ContainerState& box,
+                         const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool on_device) {
   (void)on_device;
   constexpr bool kFriction = Mode != TangentialMode::none;
   const index_t n = p.n, stride = nl.stride;
@@ -54,240 +105,352 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const bool side = box.has_side, lid = box.has_lid;
   const ContainerState bx = box;  // by value: each pile's floor, lid and velocity
   const index_t* pile = p.pile;
-
-  // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results (and a
-  // broken contact forgets its tangential spring): the scalar build skips its law, the vector build
-  // evaluates it like the others and selects the zeros, so its loop has no branches and vectorises
-  // with gathers.
-#if TAPDEM_FORCE_VECTOR
-  TAPDEM_PARALLEL_FOR_SIMD(on_device)
-#else
-  TAPDEM_PARALLEL_FOR(on_device)
-#endif
-  for (index_t k = 0; k < np; ++k) {
-    const index_t i = first[k], j = second[k];
-    const real dx = x[i] - x[j], dy = y[i] - y[j], dz = z[i] - z[j];
-    const real ri = Poly ? rad[i] : mono_r, rj = Poly ? rad[j] : mono_r;
-    const real rsum = ri + rj;
-    const real r2 = dx * dx + dy * dy + dz * dz;
-    const bool on = r2 < rsum * rsum;
-    if constexpr (!kVector) {
-      if (!on) {
-        pfx[k] = pfy[k] = pfz[k] = real(0);
-        if constexpr (kFriction) {
-          pcx[k] = pcy[k] = pcz[k] = real(0);
-          if (history_set(hx[k], hy[k], hz[k])) hx[k] = hy[k] = hz[k] = real(0);
-        }
-        continue;
-      }
-    }
-    const real r = std::sqrt(r2);
-    real inv_r, r_star, m_star;
-    if constexpr (Poly) {
-      // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
-      const real b = inv_mass[i] + inv_mass[j];
-      const real inv = real(1) / (r * rsum * b);
-      inv_r = rsum * b * inv;
-      r_star = ri * rj * r * b * inv;
-      m_star = r * rsum * inv;
-    } else {
-      inv_r = real(1) / r;
-      r_star = mono_rstar;
-      m_star = mono_mstar;
-    }
-    const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
-    const real delta = rsum - r;
-    real ux = vx[i] - vx[j], uy = vy[i] - vy[j], uz = vz[i] - vz[j];
-    real xix = 0, xiy = 0, xiz = 0;
-    if constexpr (kFriction) {
-      // Contact-point velocity: (r_i w_i + r_j w_j) x n, summed in an order-free way so the
-      // law is antisymmetric: the partner's side would see exactly the opposite values.
-      const real ax = ri * wx[i] + rj * wx[j], ay = ri * wy[i] + rj * wy[j],
-                 az = ri * wz[i] + rj * wz[j];
-      ux -= ay * nz - az * ny;
-      uy -= az * nx - ax * nz;
-      uz -= ax * ny - ay * nx;
-      xix = hx[k];
-      xiy = hy[k];
-      xiz = hz[k];
-    }
-    const ContactResult c = hertz_mindlin<Mode, kVector>(gg, delta, r_star, m_star, nx, ny, nz, ux,
-                                                         uy, uz, xix, xiy, xiz, dt);
-    pfx[k] = on ? c.fn * nx + c.ftx : real(0);
-    pfy[k] = on ? c.fn * ny + c.fty : real(0);
-    pfz[k] = on ? c.fn * nz + c.ftz : real(0);
-    if constexpr (kFriction) {
-      hx[k] = on ? xix : real(0);
-      hy[k] = on ? xiy : real(0);
-      hz[k] = on ? xiz : real(0);
-      pcx[k] = on ? ny * c.ftz - nz * c.fty : real(0);
-      pcy[k] = on ? nz * c.ftx - nx * c.ftz : real(0);
-      pcz[k] = on ? nx * c.fty - ny * c.ftx : real(0);
-    }
+  // The fused second half step (SecondHalf); its arithmetic is integrate_second_half's.
+  const bool kicked = kick != nullptr;
+  const IntegrateParams kp = kicked ? kick->prm : IntegrateParams{};
+  const real kh = real(0.5) * kp.dt, kgx = kp.gx, kgy = kp.gy, kgz = kp.gz;
+  const double kdt = kp.dt;
+  const bool krot = kp.rotation, kbatched = bx.piles > 1;
+  real *vx_out = p.vx, *vy_out = p.vy, *vz_out = p.vz, *wx_out = p.wx, *wy_out = p.wy, *wz_out = p.wz;
+  const real* inv_inertia = p.inv_inertia;
+  double *wc = nullptr, *ww = nullptr, *pc = nullptr, *pw = nullptr;
+  if (kicked && Tally) {
+    wc = kick->tally.work_contact;
+    ww = kick->tally.work_wall;
+    pc = kick->tally.power_contact;
+    pw = kick->tally.power_wall;
   }
 
-  // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
-  // reading every result through its slot's compact pair, then its walls. Pairs out of contact add
-  // zeros: a test per slot cost more than the additions (docs/performance.md).
-  TAPDEM_PARALLEL_FOR(on_device)
-  for (index_t i = 0; i < n; ++i) {
-    const real xi = x[i], yi = y[i], zi = z[i];
-    const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
-    const real ri = Poly ? rad[i] : mono_r;
-    real wxi = 0, wyi = 0, wzi = 0;
-    if constexpr (kFriction) {
-      wxi = wx[i];
-      wyi = wy[i];
-      wzi = wz[i];
+  // Host threads share one parallel region, and each keeps one range of grains for both passes
+  // and for the integrator's static loops: pass 1 over the pairs those grains own, a barrier, then
+  // pass 2 over the grains. A grain's data thus stays in one core's cache from step to step; handing
+  // out chunks dynamically made both threads read what the other core wrote, 0.6x as fast here.
+  // Offload runs each pass as one device loop over everything.
+#if !TAPDEM_OFFLOAD
+#pragma omp parallel if(::tapdem::g_host_parallel)
+#endif
+  {
+    index_t g0 = 0, g1 = n, k0 = 0, k1 = np;
+#if !TAPDEM_OFFLOAD
+    {
+      // The split of `schedule(static)`, so integrate_first_half's loop gives each thread the same.
+      const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
+      const index_t q = n / nt, r = n % nt;
+      g0 = t * q + std::min(t, r);
+      g1 = g0 + q + (t < r ? 1 : 0);
+      // Pairs are numbered by owner, so a range of grains owns one run of the compact list.
+      k0 = g0 < n ? pv.offset[g0] : np;
+      k1 = g1 < n ? pv.offset[g1] : np;
     }
-    const real mi = Poly ? real(1) / inv_mass[i] : mono_m;
-    const index_t q = Batched ? pile[i] : 0;
-    const real zf = bx.z_floor[q], zl = bx.z_lid[q];
-    const real vwall = Moving ? bx.vz[q] : real(0);
-    accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
-    const index_t row = i * stride, m = cnt[i], lo = lower[i];
-    for (index_t s = 0; s < lo; ++s) {
-      const index_t k = pair[row + s];
-      sfx -= pfx[k];
-      sfy -= pfy[k];
-      sfz -= pfz[k];
-      if constexpr (kFriction) {
-        stx -= ri * pcx[k];
-        sty -= ri * pcy[k];
-        stz -= ri * pcz[k];
-      }
-    }
-    for (index_t s = lo; s < m; ++s) {
-      const index_t k = pair[row + s];
-      sfx += pfx[k];
-      sfy += pfy[k];
-      sfz += pfz[k];
-      if constexpr (kFriction) {
-        stx -= ri * pcx[k];
-        sty -= ri * pcy[k];
-        stz -= ri * pcz[k];
-      }
-    }
-    // Walls: a grain of infinite radius and mass, so R* = r_i and m* = m_i.
-    accum fwall = 0;
-    for (int w = 0; w < kNumWalls; ++w) {
-      real delta, nx, ny, nz;
-      if (w == kWallFloor) {
-        delta = ri - (zi - zf);
-        nx = 0;
-        ny = 0;
-        nz = 1;
-      } else if (w == kWallSide) {
-        if (!side) continue;
-        const real rho2 = xi * xi + yi * yi;
-        const real lim = R - ri;
-        if (rho2 <= lim * lim) {
-          delta = -1;
-          nx = ny = nz = 0;
-        } else {
-          const real rho = std::sqrt(rho2);
-          delta = rho + ri - R;
-          nx = -xi / rho;
-          ny = -yi / rho;
-          nz = 0;
+#endif
+    {
+      // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results
+      // (and a broken contact forgets its tangential spring): the scalar build skips its law, the
+      // vector build evaluates it like the others and selects the zeros, so its loop has no
+      // branches and vectorises.
+      for (index_t kb = k0; kb < k1; kb += kVector ? kStage : k1 - k0) {
+        const index_t ke = kVector ? std::min<index_t>(kb + kStage, k1) : k1;
+        [[maybe_unused]] PairStage st;
+        if constexpr (kVector) {
+          for (index_t k = kb; k < ke; ++k) {
+            // Scalar on purpose: the empty asm keeps GCC from vectorising this loop with gathers.
+            asm volatile("");
+            const PairInput in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy,
+                                                             vz, wx, wy, wz, rad, inv_mass, mono_r);
+            const index_t l = k - kb;
+            st.dx[l] = in.dx;
+            st.dy[l] = in.dy;
+            st.dz[l] = in.dz;
+            st.ux[l] = in.ux;
+            st.uy[l] = in.uy;
+            st.uz[l] = in.uz;
+            if constexpr (Poly) {
+              st.ri[l] = in.ri;
+              st.rj[l] = in.rj;
+              st.b[l] = in.b;
+            }
+            if constexpr (kFriction) {
+              st.ax[l] = in.ax;
+              st.ay[l] = in.ay;
+              st.az[l] = in.az;
+            }
+          }
         }
-      } else {
-        if (!lid) continue;
-        delta = ri - (zl - zi);
-        nx = 0;
-        ny = 0;
-        nz = -1;
+#if TAPDEM_OFFLOAD
+        TAPDEM_PARALLEL_FOR(on_device)
+#elif TAPDEM_FORCE_VECTOR
+#pragma omp simd
+#endif
+        for (index_t k = kb; k < ke; ++k) {
+          PairInput in;
+          if constexpr (kVector) {
+            const index_t l = k - kb;
+            in.dx = st.dx[l];
+            in.dy = st.dy[l];
+            in.dz = st.dz[l];
+            in.ri = Poly ? st.ri[l] : mono_r;
+            in.rj = Poly ? st.rj[l] : mono_r;
+            in.b = Poly ? st.b[l] : real(0);
+            in.ux = st.ux[l];
+            in.uy = st.uy[l];
+            in.uz = st.uz[l];
+            in.ax = kFriction ? st.ax[l] : real(0);
+            in.ay = kFriction ? st.ay[l] : real(0);
+            in.az = kFriction ? st.az[l] : real(0);
+          } else {
+            in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy, vz, wx, wy, wz,
+                                             rad, inv_mass, mono_r);
+          }
+          const real dx = in.dx, dy = in.dy, dz = in.dz, ri = in.ri, rj = in.rj;
+          const real rsum = ri + rj;
+          const real r2 = dx * dx + dy * dy + dz * dz;
+          const bool on = r2 < rsum * rsum;
+          if constexpr (!kVector) {
+            if (!on) {
+              pfx[k] = pfy[k] = pfz[k] = real(0);
+              if constexpr (kFriction) {
+                pcx[k] = pcy[k] = pcz[k] = real(0);
+                if (history_set(hx[k], hy[k], hz[k])) hx[k] = hy[k] = hz[k] = real(0);
+              }
+              continue;
+            }
+          }
+          const real r = std::sqrt(r2);
+          real inv_r, r_star, m_star;
+          if constexpr (Poly) {
+            // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
+            const real b = in.b;
+            const real inv = real(1) / (r * rsum * b);
+            inv_r = rsum * b * inv;
+            r_star = ri * rj * r * b * inv;
+            m_star = r * rsum * inv;
+          } else {
+            inv_r = real(1) / r;
+            r_star = mono_rstar;
+            m_star = mono_mstar;
+          }
+          const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
+          const real delta = rsum - r;
+          real ux = in.ux, uy = in.uy, uz = in.uz;
+          real xix = 0, xiy = 0, xiz = 0;
+          if constexpr (kFriction) {
+            // Contact-point velocity: (r_i w_i + r_j w_j) x n.
+            const real ax = in.ax, ay = in.ay, az = in.az;
+            ux -= ay * nz - az * ny;
+            uy -= az * nx - ax * nz;
+            uz -= ax * ny - ay * nx;
+            xix = hx[k];
+            xiy = hy[k];
+            xiz = hz[k];
+          }
+          const ContactResult c = hertz_mindlin<Mode, kVector>(gg, delta, r_star, m_star, nx, ny,
+                                                               nz, ux, uy, uz, xix, xiy, xiz, dt);
+          pfx[k] = on ? c.fn * nx + c.ftx : real(0);
+          pfy[k] = on ? c.fn * ny + c.fty : real(0);
+          pfz[k] = on ? c.fn * nz + c.ftz : real(0);
+          if constexpr (kFriction) {
+            hx[k] = on ? xix : real(0);
+            hy[k] = on ? xiy : real(0);
+            hz[k] = on ? xiz : real(0);
+            pcx[k] = on ? ny * c.ftz - nz * c.fty : real(0);
+            pcy[k] = on ? nz * c.ftx - nx * c.ftz : real(0);
+            pcz[k] = on ? nx * c.fty - ny * c.ftx : real(0);
+          }
+        }
       }
-      const index_t h = w * n + i;
-      if (delta <= real(0)) {
+    }
+#if !TAPDEM_OFFLOAD
+#pragma omp barrier
+#endif
+    {
+      const index_t i0 = g0, i1 = g1;
+      // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
+      // reading every result through its slot's compact pair, then its walls. Pairs out of contact
+      // add zeros: a test per slot cost more than the additions (docs/performance.md).
+      TAPDEM_GRAIN_LOOP(on_device)
+      for (index_t i = i0; i < i1; ++i) {
+        const real xi = x[i], yi = y[i], zi = z[i];
+        const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
+        const real ri = Poly ? rad[i] : mono_r;
+        real wxi = 0, wyi = 0, wzi = 0;
         if constexpr (kFriction) {
-          if (history_set(whx[h], why[h], whz[h]))
-            whx[h] = why[h] = whz[h] = real(0);
+          wxi = wx[i];
+          wyi = wy[i];
+          wzi = wz[i];
         }
-        continue;
-      }
-      real ux = vxi, uy = vyi, uz = vzi - vwall;
-      real xix = 0, xiy = 0, xiz = 0;
-      if constexpr (kFriction) {
-        ux -= ri * (wyi * nz - wzi * ny);
-        uy -= ri * (wzi * nx - wxi * nz);
-        uz -= ri * (wxi * ny - wyi * nx);
-        xix = whx[h];
-        xiy = why[h];
-        xiz = whz[h];
-      }
-      const ContactResult c =
-          hertz_mindlin<Mode>(gw, delta, ri, mi, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
-      sfx += c.fn * nx + c.ftx;
-      sfy += c.fn * ny + c.fty;
-      sfz += c.fn * nz + c.ftz;
-      if constexpr (Tally) fwall += c.fn * nz + c.ftz;
-      if constexpr (kFriction) {
-        whx[h] = xix;
-        why[h] = xiy;
-        whz[h] = xiz;
-        stx -= ri * (ny * c.ftz - nz * c.fty);
-        sty -= ri * (nz * c.ftx - nx * c.ftz);
-        stz -= ri * (nx * c.fty - ny * c.ftx);
+        const real mi = Poly ? real(1) / inv_mass[i] : mono_m;
+        const index_t q = Batched ? pile[i] : 0;
+        const real zf = bx.z_floor[q], zl = bx.z_lid[q];
+        const real vwall = Moving ? bx.vz[q] : real(0);
+        accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
+        const index_t row = i * stride, m = cnt[i], lo = lower[i];
+        // One loop, the lower partners' results negated by a select: a + (-b) is a - b to the
+        // last bit, and a second loop's exit branch mispredicted at nearly every grain.
+        for (index_t s = 0; s < m; ++s) {
+          const index_t k = pair[row + s];
+          const real sgn = s < lo ? real(-1) : real(1);
+          sfx += sgn * pfx[k];
+          sfy += sgn * pfy[k];
+          sfz += sgn * pfz[k];
+          if constexpr (kFriction) {
+            stx -= ri * pcx[k];
+            sty -= ri * pcy[k];
+            stz -= ri * pcz[k];
+          }
+        }
+        // Walls: a grain of infinite radius and mass, so R* = r_i and m* = m_i.
+        accum fwall = 0;
+        for (int w = 0; w < kNumWalls; ++w) {
+          real delta, nx, ny, nz;
+          if (w == kWallFloor) {
+            delta = ri - (zi - zf);
+            nx = 0;
+            ny = 0;
+            nz = 1;
+          } else if (w == kWallSide) {
+            if (!side) continue;
+            const real rho2 = xi * xi + yi * yi;
+            const real lim = R - ri;
+            if (rho2 <= lim * lim) {
+              delta = -1;
+              nx = ny = nz = 0;
+            } else {
+              const real rho = std::sqrt(rho2);
+              delta = rho + ri - R;
+              nx = -xi / rho;
+              ny = -yi / rho;
+              nz = 0;
+            }
+          } else {
+            if (!lid) continue;
+            delta = ri - (zl - zi);
+            nx = 0;
+            ny = 0;
+            nz = -1;
+          }
+          const index_t h = w * n + i;
+          if (delta <= real(0)) {
+            if constexpr (kFriction) {
+              if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
+            }
+            continue;
+          }
+          real ux = vxi, uy = vyi, uz = vzi - vwall;
+          real xix = 0, xiy = 0, xiz = 0;
+          if constexpr (kFriction) {
+            ux -= ri * (wyi * nz - wzi * ny);
+            uy -= ri * (wzi * nx - wxi * nz);
+            uz -= ri * (wxi * ny - wyi * nx);
+            xix = whx[h];
+            xiy = why[h];
+            xiz = whz[h];
+          }
+          const ContactResult c =
+              hertz_mindlin<Mode>(gw, delta, ri, mi, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
+          sfx += c.fn * nx + c.ftx;
+          sfy += c.fn * ny + c.fty;
+          sfz += c.fn * nz + c.ftz;
+          if constexpr (Tally) fwall += c.fn * nz + c.ftz;
+          if constexpr (kFriction) {
+            whx[h] = xix;
+            why[h] = xiy;
+            whz[h] = xiz;
+            stx -= ri * (ny * c.ftz - nz * c.fty);
+            sty -= ri * (nz * c.ftx - nx * c.ftz);
+            stz -= ri * (nx * c.fty - ny * c.ftx);
+          }
+        }
+        fx[i] = static_cast<real>(sfx);
+        fy[i] = static_cast<real>(sfy);
+        fz[i] = static_cast<real>(sfz);
+        if constexpr (kFriction) {
+          tx[i] = static_cast<real>(stx);
+          ty[i] = static_cast<real>(sty);
+          tz[i] = static_cast<real>(stz);
+        }
+        if constexpr (Tally) fwz[i] = static_cast<real>(fwall);
+        if (kicked) {
+          const real fxi = fx[i], fyi = fy[i], fzi = fz[i];
+          const real a = kh * inv_mass[i];
+          const real vx1 = vxi + (a * fxi + kh * kgx), vy1 = vyi + (a * fyi + kh * kgy),
+                     vz1 = vzi + (a * fzi + kh * kgz);
+          vx_out[i] = vx1;
+          vy_out[i] = vy1;
+          vz_out[i] = vz1;
+          real wx1 = 0, wy1 = 0, wz1 = 0, txi = 0, tyi = 0, tzi = 0;
+          if (krot) {
+            txi = tx[i];
+            tyi = ty[i];
+            tzi = tz[i];
+            const real b = kh * inv_inertia[i];
+            wx1 = wx[i] + b * txi;
+            wy1 = wy[i] + b * tyi;
+            wz1 = wz[i] + b * tzi;
+            wx_out[i] = wx1;
+            wy_out[i] = wy1;
+            wz_out[i] = wz1;
+          }
+          if constexpr (Tally) {
+            const double vw = bx.vz[kbatched ? pile[i] : 0];
+            double power = double(fxi) * vx1 + double(fyi) * vy1 + double(fzi) * vz1;
+            if (krot) power += double(txi) * wx1 + double(tyi) * wy1 + double(tzi) * wz1;
+            const double pwall = double(fwz[i]) * vw;
+            wc[i] += 0.5 * kdt * (pc[i] + power);
+            ww[i] += 0.5 * kdt * (pw[i] + pwall);
+            pc[i] = power;
+            pw[i] = pwall;
+          }
+        }
       }
     }
-    fx[i] = static_cast<real>(sfx);
-    fy[i] = static_cast<real>(sfy);
-    fz[i] = static_cast<real>(sfz);
-    if constexpr (kFriction) {
-      tx[i] = static_cast<real>(stx);
-      ty[i] = static_cast<real>(sty);
-      tz[i] = static_cast<real>(stz);
-    }
-    if constexpr (Tally) fwz[i] = static_cast<real>(fwall);
   }
 }
 
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched>
 void pick_tally(const Features& f, const ParticleView& p, const NeighborView& nl,
-                const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                real* fwall_z, bool dev) {
+                const PairView& pv, const WallHistoryView& wh, const ContainerState& box,
+                const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool dev) {
   if (f.tally)
-    contact_forces_impl<Mode, Poly, Moving, Batched, true>(p, nl, pv, wh, box, prm, fwall_z, dev);
+    contact_forces_impl<Mode, Poly, Moving, Batched, true>(p, nl, pv, wh, box, prm, fwall_z, kick, dev);
   else
-    contact_forces_impl<Mode, Poly, Moving, Batched, false>(p, nl, pv, wh, box, prm, fwall_z, dev);
+    contact_forces_impl<Mode, Poly, Moving, Batched, false>(p, nl, pv, wh, box, prm, fwall_z, kick, dev);
 }
 
 template <TangentialMode Mode, bool Poly>
 void pick_moving(const Features& f, const ParticleView& p, const NeighborView& nl,
                  const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                 real* fwall_z, bool dev) {
+                 real* fwall_z, const SecondHalf* kick, bool dev) {
   // Static containers are the same for every pile, so only moving ones need the per-pile lookup.
   if (f.moving_walls && box.piles > 1)
-    pick_tally<Mode, Poly, true, true>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, true, true>(f, p, nl, pv, wh, box, prm, fwall_z, kick, dev);
   else if (f.moving_walls)
-    pick_tally<Mode, Poly, true, false>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, true, false>(f, p, nl, pv, wh, box, prm, fwall_z, kick, dev);
   else
-    pick_tally<Mode, Poly, false, false>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
+    pick_tally<Mode, Poly, false, false>(f, p, nl, pv, wh, box, prm, fwall_z, kick, dev);
 }
 
 template <TangentialMode Mode>
 void pick_poly(const Features& f, const ParticleView& p, const NeighborView& nl,
                const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-               real* fwall_z, bool dev) {
+               real* fwall_z, const SecondHalf* kick, bool dev) {
   if (f.polydisperse)
-    pick_moving<Mode, true>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
+    pick_moving<Mode, true>(f, p, nl, pv, wh, box, prm, fwall_z, kick, dev);
   else
-    pick_moving<Mode, false>(f, p, nl, pv, wh, box, prm, fwall_z, dev);
+    pick_moving<Mode, false>(f, p, nl, pv, wh, box, prm, fwall_z, kick, dev);
 }
 
 }  // namespace
 
 void contact_forces(const Features& f, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                    real* fwall_z, bool on_device) {
+                    real* fwall_z, const SecondHalf* kick, bool on_device) {
   switch (f.tangential) {
     case TangentialMode::none:
-      return pick_poly<TangentialMode::none>(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+      return pick_poly<TangentialMode::none>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
     case TangentialMode::capped:
-      return pick_poly<TangentialMode::capped>(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+      return pick_poly<TangentialMode::capped>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
     case TangentialMode::liggghts:
-      return pick_poly<TangentialMode::liggghts>(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+      return pick_poly<TangentialMode::liggghts>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
   }
 }
 

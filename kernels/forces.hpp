@@ -3,6 +3,7 @@
 #pragma once
 
 #include "hertz.hpp"
+#include "integrate.hpp"
 #include "views.hpp"
 
 namespace tapdem {
@@ -23,12 +24,21 @@ struct ForceParams {
   real mono_mass = 0;
 };
 
+// The velocity Verlet second half step (integrate.hpp), which contact_forces can take on: each
+// grain's new force is at hand in its pass there, so the step needs no sweep of its own.
+struct SecondHalf {
+  IntegrateParams prm;
+  TallyView tally;  // the energy ledger, for instances with Features::tally
+};
+
 // With box.piles > 1 (a batched ensemble), p.pile says which container each grain is in.
 // Each pair is evaluated once and every grain gathers its pairs in partner-id order (PairView, no
-// atomics), so the result does not depend on the thread count or memory order. Writes f, t (and fwall_z when tally is on).
+// atomics), so the result does not depend on the thread count or memory order. Writes f, t (and
+// fwall_z when tally is on); with `kick`, also advances v and w by the second half step (and the
+// ledger with a tally), exactly as integrate_second_half would.
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                    real* fwall_z, bool on_device);
+                    real* fwall_z, const SecondHalf* kick, bool on_device);
 
 // Instruction sets the host force loop is built for. Every one gives the same numbers bit for bit
 // (no fused multiply-add, selects instead of branches); they differ only in speed. `avx512` exists
@@ -44,12 +54,12 @@ bool set_force_isa(ForceIsa isa);        // false (and nothing changes) when it 
 namespace force_base {
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                    real* fwall_z, bool on_device);
+                    real* fwall_z, const SecondHalf* kick, bool on_device);
 }
 namespace force_avx512 {
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
-                    real* fwall_z, bool on_device);
+                    real* fwall_z, const SecondHalf* kick, bool on_device);
 }
 
 }  // namespace tapdem

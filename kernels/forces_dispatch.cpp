@@ -51,13 +51,13 @@ bool set_force_isa(ForceIsa isa) {
 
 void contact_forces(const Features& f, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box,
-                    const ForceParams& prm, real* fwall_z, bool on_device) {
+                    const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool on_device) {
 #if TAPDEM_HAVE_FORCE_AVX512
   // Only host builds have the vector instance (an offload build runs its one instance everywhere).
   if (g_isa == ForceIsa::avx512)
-    return force_avx512::contact_forces(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+    return force_avx512::contact_forces(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
 #endif
-  force_base::contact_forces(f, p, nl, pv, wh, box, prm, fwall_z, on_device);
+  force_base::contact_forces(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
 }
 
 }  // namespace tapdem

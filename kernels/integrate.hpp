@@ -12,13 +12,13 @@ struct IntegrateParams {
   bool rotation = true;         // false for frictionless scenes: torques are identically zero
 };
 
-// v += dt/2 (f/m + g); x += dt v; w += dt/2 t/I
-void integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device);
+// v += dt/2 (f/m + g); x += dt v; w += dt/2 t/I. Returns the largest squared displacement of a
+// grain since the neighbor list was built (from x0), which says whether the skin still holds: the
+// same sweep, so the test costs no pass over the grains of its own.
+real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device);
 
-// v += dt/2 (f/m + g); w += dt/2 t/I. With a tally, also accumulates the contact and wall work
-// by the trapezoid rule from the powers at the previous and current step.
-void integrate_second_half(const ParticleView& p, const IntegrateParams& prm,
-                           const TallyView* tally, const real* fwall_z,
-                           const ContainerState& box, const index_t* pile, bool on_device);
+// The second half step, v += dt/2 (f/m + g); w += dt/2 t/I, with a tally also the contact and
+// wall work by the trapezoid rule, runs inside the force kernel (contact_forces with a
+// SecondHalf), where each grain's new force is at hand.
 
 }  // namespace tapdem

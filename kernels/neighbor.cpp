@@ -318,19 +318,6 @@ void mark_reference_positions(const ParticleView& p, bool on_device) {
   }
 }
 
-real max_displacement2(const ParticleView& p, bool on_device) {
-  (void)on_device;
-  const index_t n = p.n;
-  const real *x = p.x, *y = p.y, *z = p.z, *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
-  real most = 0;
-  TAPDEM_PARALLEL_FOR_MAX(on_device, most)
-  for (index_t i = 0; i < n; ++i) {
-    const real dx = x[i] - x0[i], dy = y[i] - y0[i], dz = z[i] - z0[i];
-    most = std::max(most, dx * dx + dy * dy + dz * dz);
-  }
-  return most;
-}
-
 void gather_real(const real* src, real* dst, const index_t* perm, index_t n, index_t width,
                  bool on_device) {
   (void)on_device;

@@ -59,9 +59,6 @@ void pair_history_to_slots(const NeighborView& nl, const PairView& pv, bool on_d
 // Records the current positions as the reference for the skin test.
 void mark_reference_positions(const ParticleView& p, bool on_device);
 
-// Largest squared displacement since the last build (exact max: deterministic).
-real max_displacement2(const ParticleView& p, bool on_device);
-
 // dst[k] = src[perm[k]] for k < n * width (width consecutive entries per grain).
 void gather_real(const real* src, real* dst, const index_t* perm, index_t n, index_t width,
                  bool on_device);

@@ -469,6 +469,7 @@ int bench(const Options& o) {
     steady.steps = sys->stats().steps - s0;
     steady.rebuilds = sys->stats().rebuilds - r0;
   }
+  const double pairs_per_grain = static_cast<double>(sys->pair_count()) / static_cast<double>(n);
   const double rss1 = rss_bytes();
 
   Segment tap;
@@ -520,6 +521,7 @@ int bench(const Options& o) {
     j += ", \"wall_s\": " + json_number(steady.wall_s);
     j += ", \"particle_steps_per_s\": " + json_number(steady.rate(n));
     j += ", \"rebuild_fraction\": " + json_number(steady.rebuild_fraction());
+    j += ", \"pairs_per_grain\": " + json_number(pairs_per_grain);
     j += ", \"dt\": " + json_number(sys->dt());
     j += ", \"dt_lowered_for_amplitude\": " + std::string(dt_lowered ? "true" : "false");
     j += ", \"pour_dt\": " + json_number(pour_dt);

@@ -68,6 +68,10 @@ TEST(CliBench, JsonHasEveryFieldWithSaneValues) {
   EXPECT_TRUE(j["real"].str() == "double" || j["real"].str() == "float") << j["real"].str();
   EXPECT_GE(j["rebuild_fraction"].number(), 0);
   EXPECT_LE(j["rebuild_fraction"].number(), 1);
+  // A settled pile: 4-8 contacts per grain plus a few partners within the skin, each pair counted
+  // once (the 300-grain ci pile has 2.9; the 10,000-grain paper pile 3.6).
+  EXPECT_GE(j["pairs_per_grain"].number(), 1.5);
+  EXPECT_LE(j["pairs_per_grain"].number(), 6);
   EXPECT_GT(j["memory_bytes_per_grain"].number(), 100);
   EXPECT_LT(j["memory_bytes_per_grain"].number(), 1e5);
   EXPECT_FALSE(j["memory_method"].str().empty());

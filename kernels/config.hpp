@@ -44,10 +44,5 @@ inline bool g_host_parallel = true;
   TAPDEM_PRAGMA_(omp parallel for schedule(static) if(::tapdem::g_host_parallel))
 #define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
   TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(max: var) if(::tapdem::g_host_parallel))
-// The same loop with its iterations spread over SIMD lanes too (host builds only: the vector
-// force instance): only for bodies without loop-carried dependences or reductions, so every lane
-// computes what the scalar loop would.
-#define TAPDEM_PARALLEL_FOR_SIMD(on_device) \
-  TAPDEM_PRAGMA_(omp parallel for simd schedule(static) if(::tapdem::g_host_parallel))
 
 #endif

@@ -105,12 +105,13 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const bool side = box.has_side, lid = box.has_lid;
   const ContainerState bx = box;  // by value: each pile's floor, lid and velocity
   const index_t* pile = p.pile;
-  // The fused second half step (SecondHalf); its arithmetic is integrate_second_half's.
+  // The fused second half step (SecondHalf), v += dt/2 (f/m + g), w += dt/2 t/I, and the ledger's
+  // trapezoid rule over the contact and wall powers.
   const bool kicked = kick != nullptr;
   const IntegrateParams kp = kicked ? kick->prm : IntegrateParams{};
   const real kh = real(0.5) * kp.dt, kgx = kp.gx, kgy = kp.gy, kgz = kp.gz;
   const double kdt = kp.dt;
-  const bool krot = kp.rotation, kbatched = bx.piles > 1;
+  const bool krot = kp.rotation;
   real *vx_out = p.vx, *vy_out = p.vy, *vz_out = p.vz, *wx_out = p.wx, *wy_out = p.wy, *wz_out = p.wz;
   const real* inv_inertia = p.inv_inertia;
   double *wc = nullptr, *ww = nullptr, *pc = nullptr, *pw = nullptr;
@@ -263,12 +264,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
 #pragma omp barrier
 #endif
     {
-      const index_t i0 = g0, i1 = g1;
       // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
       // reading every result through its slot's compact pair, then its walls. Pairs out of contact
       // add zeros: a test per slot cost more than the additions (docs/performance.md).
       TAPDEM_GRAIN_LOOP(on_device)
-      for (index_t i = i0; i < i1; ++i) {
+      for (index_t i = g0; i < g1; ++i) {
         const real xi = x[i], yi = y[i], zi = z[i];
         const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
         const real ri = Poly ? rad[i] : mono_r;
@@ -278,7 +278,6 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           wyi = wy[i];
           wzi = wz[i];
         }
-        const real mi = Poly ? real(1) / inv_mass[i] : mono_m;
         const index_t q = Batched ? pile[i] : 0;
         const real zf = bx.z_floor[q], zl = bx.z_lid[q];
         const real vwall = Moving ? bx.vz[q] : real(0);
@@ -335,6 +334,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             }
             continue;
           }
+          const real mi = Poly ? real(1) / inv_mass[i] : mono_m;  // only a touching wall needs it
           real ux = vxi, uy = vyi, uz = vzi - vwall;
           real xix = 0, xiy = 0, xiz = 0;
           if constexpr (kFriction) {
@@ -391,10 +391,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             wz_out[i] = wz1;
           }
           if constexpr (Tally) {
-            const double vw = bx.vz[kbatched ? pile[i] : 0];
             double power = double(fxi) * vx1 + double(fyi) * vy1 + double(fzi) * vz1;
             if (krot) power += double(txi) * wx1 + double(tyi) * wy1 + double(tzi) * wz1;
-            const double pwall = double(fwz[i]) * vw;
+            const double pwall = double(fwz[i]) * double(vwall);
             wc[i] += 0.5 * kdt * (pc[i] + power);
             ww[i] += 0.5 * kdt * (pw[i] + pwall);
             pc[i] = power;

@@ -35,7 +35,7 @@ struct SecondHalf {
 // Each pair is evaluated once and every grain gathers its pairs in partner-id order (PairView, no
 // atomics), so the result does not depend on the thread count or memory order. Writes f, t (and
 // fwall_z when tally is on); with `kick`, also advances v and w by the second half step (and the
-// ledger with a tally), exactly as integrate_second_half would.
+// ledger with a tally).
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, const SecondHalf* kick, bool on_device);

@@ -79,6 +79,161 @@ struct PairStage {
   alignas(64) real ri[kStage], rj[kStage], b[kStage], ax[kStage], ay[kStage], az[kStage];
 };
 
+// Where wall w (floor, side or lid) meets a grain at (x, y, z) of radius r: the overlap (<= 0:
+// apart) and the unit normal pointing into the grain.
+inline void wall_gap(int w, real xi, real yi, real zi, real ri, real zf, real zl, real R,
+                     real& delta, real& nx, real& ny, real& nz) {
+  nx = ny = nz = real(0);
+  if (w == kWallFloor) {
+    delta = ri - (zi - zf);
+    nz = real(1);
+  } else if (w == kWallSide) {
+    const real rho2 = xi * xi + yi * yi;
+    const real lim = R - ri;
+    delta = real(-1);
+    if (rho2 > lim * lim) {
+      const real rho = std::sqrt(rho2);
+      delta = rho + ri - R;
+      nx = -xi / rho;
+      ny = -yi / rho;
+    }
+  } else {
+    delta = ri - (zl - zi);
+    nz = real(-1);
+  }
+}
+
+// A wall is a grain of infinite radius and mass, so R* = r_i and m* = m_i. u: the grain's
+// velocity relative to the wall; returns the force on the grain and n x F_t (its torque / -r_i).
+struct WallForce {
+  real fx, fy, fz, cx, cy, cz;
+};
+template <TangentialMode Mode, bool Branchless, bool Friction>
+inline WallForce wall_force(const PairParams& gw, real delta, real ri, real mi, real nx, real ny,
+                            real nz, real ux, real uy, real uz, real wxi, real wyi, real wzi,
+                            real& xix, real& xiy, real& xiz, real dt) {
+  if constexpr (Friction) {
+    ux -= ri * (wyi * nz - wzi * ny);
+    uy -= ri * (wzi * nx - wxi * nz);
+    uz -= ri * (wxi * ny - wyi * nx);
+  }
+  const ContactResult c =
+      hertz_mindlin<Mode, Branchless>(gw, delta, ri, mi, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
+  WallForce f;
+  f.fx = c.fn * nx + c.ftx;
+  f.fy = c.fn * ny + c.fty;
+  f.fz = c.fn * nz + c.ftz;
+  f.cx = ny * c.ftz - nz * c.fty;
+  f.cy = nz * c.ftx - nx * c.ftz;
+  f.cz = nx * c.fty - ny * c.ftx;
+  return f;
+}
+
+// A grain's pair sum in partner-id order into s (force, then torque): one loop, the lower
+// partners' results negated by a select (a + (-b) is a - b to the last bit; a second loop's exit
+// branch mispredicted at nearly every grain).
+template <bool Friction>
+inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t* pair,
+                      const real* pfx, const real* pfy, const real* pfz, const real* pcx,
+                      const real* pcy, const real* pcz, accum* s) {
+  for (index_t j = 0; j < m; ++j) {
+    const index_t k = pair[row + j];
+    const real sgn = j < lo ? real(-1) : real(1);
+    s[0] += sgn * pfx[k];
+    s[1] += sgn * pfy[k];
+    s[2] += sgn * pfz[k];
+    if constexpr (Friction) {
+      s[3] -= ri * pcx[k];
+      s[4] -= ri * pcy[k];
+      s[5] -= ri * pcz[k];
+    }
+  }
+}
+
+// Where pass 2 leaves a grain: its force and torque (and wall force for the ledger), then, with
+// the fused second half step, v += dt/2 (f/m + g), w += dt/2 t/I and the ledger's trapezoid rule
+// over the contact and wall powers. Built from the kernel's locals inside each loop, so that
+// under offload its pointers are the device's.
+struct GrainSink {
+  real *fx, *fy, *fz, *tx, *ty, *tz, *fwz;
+  const real *inv_mass, *inv_inertia, *wx, *wy, *wz;
+  real *vx, *vy, *vz, *wxo, *wyo, *wzo;
+  double *wc, *ww, *pc, *pw;
+  real kh, kgx, kgy, kgz;
+  double kdt;
+  bool kicked, krot;
+
+  template <bool Friction, bool Tally>
+  void store(index_t i, real vxi, real vyi, real vzi, accum sfx, accum sfy, accum sfz, accum stx,
+             accum sty, accum stz, accum fwall, real vwall) const {
+    const real fxi = static_cast<real>(sfx), fyi = static_cast<real>(sfy),
+               fzi = static_cast<real>(sfz);
+    fx[i] = fxi;
+    fy[i] = fyi;
+    fz[i] = fzi;
+    real txi = 0, tyi = 0, tzi = 0;
+    if constexpr (Friction) {
+      txi = static_cast<real>(stx);
+      tyi = static_cast<real>(sty);
+      tzi = static_cast<real>(stz);
+      tx[i] = txi;
+      ty[i] = tyi;
+      tz[i] = tzi;
+    }
+    real fw = 0;
+    if constexpr (Tally) {
+      fw = static_cast<real>(fwall);
+      fwz[i] = fw;
+    }
+    if (!kicked) return;
+    const real a = kh * inv_mass[i];
+    const real vx1 = vxi + (a * fxi + kh * kgx), vy1 = vyi + (a * fyi + kh * kgy),
+               vz1 = vzi + (a * fzi + kh * kgz);
+    vx[i] = vx1;
+    vy[i] = vy1;
+    vz[i] = vz1;
+    real wx1 = 0, wy1 = 0, wz1 = 0;
+    if (krot) {
+      // Without friction the torque is zero and w keeps its value (tx, ty, tz hold zeros).
+      if constexpr (!Friction) {
+        txi = tx[i];
+        tyi = ty[i];
+        tzi = tz[i];
+      }
+      const real b = kh * inv_inertia[i];
+      wx1 = wx[i] + b * txi;
+      wy1 = wy[i] + b * tyi;
+      wz1 = wz[i] + b * tzi;
+      wxo[i] = wx1;
+      wyo[i] = wy1;
+      wzo[i] = wz1;
+    }
+    if constexpr (Tally) {
+      double power = double(fxi) * vx1 + double(fyi) * vy1 + double(fzi) * vz1;
+      if (krot) power += double(txi) * wx1 + double(tyi) * wy1 + double(tzi) * wz1;
+      const double pwall = double(fw) * double(vwall);
+      wc[i] += 0.5 * kdt * (pc[i] + power);
+      ww[i] += 0.5 * kdt * (pw[i] + pwall);
+      pc[i] = power;
+      pw[i] = pwall;
+    }
+  }
+};
+
+// A block of grains in pass 2 of the vector instance: the sums so far, and the block's wall
+// contacts staged for one vector loop (l: the grain's place in the block).
+struct GrainSums {
+  accum s[6][kStage];
+  accum fwall[kStage];
+};
+struct WallStage {
+  alignas(64) real d[kStage], nx[kStage], ny[kStage], nz[kStage], r[kStage], im[kStage];
+  alignas(64) real vx[kStage], vy[kStage], vz[kStage], vw[kStage], wx[kStage], wy[kStage], wz[kStage];
+  alignas(64) real hx[kStage], hy[kStage], hz[kStage];
+  alignas(64) real fx[kStage], fy[kStage], fz[kStage], cx[kStage], cy[kStage], cz[kStage];
+  index_t l[kStage];
+};
+
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched, bool Tally>
 void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const PairView& pv,
                          const WallHistoryView& wh, const ContainerState& box,
@@ -265,140 +420,171 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
 #endif
     {
       // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
-      // reading every result through its slot's compact pair, then its walls. Pairs out of contact
-      // add zeros: a test per slot cost more than the additions (docs/performance.md).
-      TAPDEM_GRAIN_LOOP(on_device)
-      for (index_t i = g0; i < g1; ++i) {
-        const real xi = x[i], yi = y[i], zi = z[i];
-        const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
-        const real ri = Poly ? rad[i] : mono_r;
-        real wxi = 0, wyi = 0, wzi = 0;
-        if constexpr (kFriction) {
-          wxi = wx[i];
-          wyi = wy[i];
-          wzi = wz[i];
-        }
-        const index_t q = Batched ? pile[i] : 0;
-        const real zf = bx.z_floor[q], zl = bx.z_lid[q];
-        const real vwall = Moving ? bx.vz[q] : real(0);
-        accum sfx = 0, sfy = 0, sfz = 0, stx = 0, sty = 0, stz = 0;
-        const index_t row = i * stride, m = cnt[i], lo = lower[i];
-        // One loop, the lower partners' results negated by a select: a + (-b) is a - b to the
-        // last bit, and a second loop's exit branch mispredicted at nearly every grain.
-        for (index_t s = 0; s < m; ++s) {
-          const index_t k = pair[row + s];
-          const real sgn = s < lo ? real(-1) : real(1);
-          sfx += sgn * pfx[k];
-          sfy += sgn * pfy[k];
-          sfz += sgn * pfz[k];
-          if constexpr (kFriction) {
-            stx -= ri * pcx[k];
-            sty -= ri * pcy[k];
-            stz -= ri * pcz[k];
+      // reading every result through its slot's compact pair, then its walls (floor, side, lid),
+      // then it stores its force and takes the second half kick. Pairs out of contact add zeros:
+      // a test per slot cost more than the additions (docs/performance.md).
+      if constexpr (kVector) {
+        // Blocks of grains: the walls' contact law runs as one vector loop over the block's
+        // grains that touch a wall (a fifth of a settled pile), where a branchy scalar law per
+        // grain cost a sixth of the step. Each grain still adds its walls after its pairs and in
+        // wall order, so the sums are those of the grain-by-grain loop bit for bit.
+        for (index_t ib = g0; ib < g1; ib += kStage) {
+          const index_t ie = std::min<index_t>(ib + kStage, g1);
+          GrainSums acc;
+          for (index_t i = ib; i < ie; ++i) {
+            const index_t l = i - ib;
+            const real ri = Poly ? rad[i] : mono_r;
+            accum s[6] = {0, 0, 0, 0, 0, 0};
+            slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
+                                 pcz, s);
+            for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
+            acc.fwall[l] = 0;
           }
-        }
-        // Walls: a grain of infinite radius and mass, so R* = r_i and m* = m_i.
-        accum fwall = 0;
-        for (int w = 0; w < kNumWalls; ++w) {
-          real delta, nx, ny, nz;
-          if (w == kWallFloor) {
-            delta = ri - (zi - zf);
-            nx = 0;
-            ny = 0;
-            nz = 1;
-          } else if (w == kWallSide) {
-            if (!side) continue;
-            const real rho2 = xi * xi + yi * yi;
-            const real lim = R - ri;
-            if (rho2 <= lim * lim) {
-              delta = -1;
-              nx = ny = nz = 0;
-            } else {
-              const real rho = std::sqrt(rho2);
-              delta = rho + ri - R;
-              nx = -xi / rho;
-              ny = -yi / rho;
-              nz = 0;
+          for (int w = 0; w < kNumWalls; ++w) {
+            if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;
+            WallStage ws;
+            index_t nc = 0;
+            for (index_t i = ib; i < ie; ++i) {
+              const real ri = Poly ? rad[i] : mono_r;
+              const index_t q = Batched ? pile[i] : 0;
+              real delta, nx, ny, nz;
+              wall_gap(w, x[i], y[i], z[i], ri, bx.z_floor[q], bx.z_lid[q], R, delta, nx, ny, nz);
+              const index_t h = w * n + i;
+              if (delta <= real(0)) {
+                if constexpr (kFriction) {
+                  if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
+                }
+                continue;
+              }
+              ws.l[nc] = i - ib;
+              ws.d[nc] = delta;
+              ws.nx[nc] = nx;
+              ws.ny[nc] = ny;
+              ws.nz[nc] = nz;
+              ws.r[nc] = ri;
+              ws.im[nc] = Poly ? inv_mass[i] : real(0);
+              ws.vx[nc] = vx[i];
+              ws.vy[nc] = vy[i];
+              ws.vz[nc] = vz[i];
+              ws.vw[nc] = Moving ? bx.vz[q] : real(0);
+              if constexpr (kFriction) {
+                ws.wx[nc] = wx[i];
+                ws.wy[nc] = wy[i];
+                ws.wz[nc] = wz[i];
+                ws.hx[nc] = whx[h];
+                ws.hy[nc] = why[h];
+                ws.hz[nc] = whz[h];
+              }
+              ++nc;
             }
-          } else {
-            if (!lid) continue;
-            delta = ri - (zl - zi);
-            nx = 0;
-            ny = 0;
-            nz = -1;
+#pragma omp simd
+            for (index_t c = 0; c < nc; ++c) {
+              real xix = kFriction ? ws.hx[c] : real(0), xiy = kFriction ? ws.hy[c] : real(0),
+                   xiz = kFriction ? ws.hz[c] : real(0);
+              const real mi = Poly ? real(1) / ws.im[c] : mono_m;
+              const WallForce f = wall_force<Mode, true, kFriction>(
+                  gw, ws.d[c], ws.r[c], mi, ws.nx[c], ws.ny[c], ws.nz[c], ws.vx[c], ws.vy[c],
+                  ws.vz[c] - ws.vw[c], kFriction ? ws.wx[c] : real(0),
+                  kFriction ? ws.wy[c] : real(0), kFriction ? ws.wz[c] : real(0), xix, xiy, xiz, dt);
+              ws.fx[c] = f.fx;
+              ws.fy[c] = f.fy;
+              ws.fz[c] = f.fz;
+              if constexpr (kFriction) {
+                ws.cx[c] = f.cx;
+                ws.cy[c] = f.cy;
+                ws.cz[c] = f.cz;
+                ws.hx[c] = xix;
+                ws.hy[c] = xiy;
+                ws.hz[c] = xiz;
+              }
+            }
+            for (index_t c = 0; c < nc; ++c) {
+              const index_t l = ws.l[c];
+              acc.s[0][l] += ws.fx[c];
+              acc.s[1][l] += ws.fy[c];
+              acc.s[2][l] += ws.fz[c];
+              if constexpr (Tally) acc.fwall[l] += ws.fz[c];
+              if constexpr (kFriction) {
+                const real ri = ws.r[c];
+                acc.s[3][l] -= ri * ws.cx[c];
+                acc.s[4][l] -= ri * ws.cy[c];
+                acc.s[5][l] -= ri * ws.cz[c];
+                const index_t h = w * n + ib + l;
+                whx[h] = ws.hx[c];
+                why[h] = ws.hy[c];
+                whz[h] = ws.hz[c];
+              }
+            }
           }
-          const index_t h = w * n + i;
-          if (delta <= real(0)) {
+          const GrainSink sink{fx, fy, fz, tx, ty, tz, fwz, inv_mass, inv_inertia, wx, wy, wz,
+                               vx_out, vy_out, vz_out, wx_out, wy_out, wz_out, wc, ww, pc, pw,
+                               kh, kgx, kgy, kgz, kdt, kicked, krot};
+          for (index_t i = ib; i < ie; ++i) {
+            const index_t l = i - ib;
+            const index_t q = Batched ? pile[i] : 0;
+            sink.template store<kFriction, Tally>(i, vx[i], vy[i], vz[i], acc.s[0][l], acc.s[1][l],
+                                                  acc.s[2][l], acc.s[3][l], acc.s[4][l],
+                                                  acc.s[5][l], acc.fwall[l],
+                                                  Moving ? bx.vz[q] : real(0));
+          }
+        }
+      } else {
+        TAPDEM_GRAIN_LOOP(on_device)
+        for (index_t i = g0; i < g1; ++i) {
+          const real xi = x[i], yi = y[i], zi = z[i];
+          const real vxi = vx[i], vyi = vy[i], vzi = vz[i];
+          const real ri = Poly ? rad[i] : mono_r;
+          real wxi = 0, wyi = 0, wzi = 0;
+          if constexpr (kFriction) {
+            wxi = wx[i];
+            wyi = wy[i];
+            wzi = wz[i];
+          }
+          const index_t q = Batched ? pile[i] : 0;
+          const real zf = bx.z_floor[q], zl = bx.z_lid[q];
+          const real vwall = Moving ? bx.vz[q] : real(0);
+          accum s[6] = {0, 0, 0, 0, 0, 0};
+          slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
+                               pcz, s);
+          accum fwall = 0;
+          for (int w = 0; w < kNumWalls; ++w) {
+            if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;
+            real delta, nx, ny, nz;
+            wall_gap(w, xi, yi, zi, ri, zf, zl, R, delta, nx, ny, nz);
+            const index_t h = w * n + i;
+            if (delta <= real(0)) {
+              if constexpr (kFriction) {
+                if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
+              }
+              continue;
+            }
+            const real mi = Poly ? real(1) / inv_mass[i] : mono_m;  // only a touching wall needs it
+            real xix = 0, xiy = 0, xiz = 0;
             if constexpr (kFriction) {
-              if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
+              xix = whx[h];
+              xiy = why[h];
+              xiz = whz[h];
             }
-            continue;
+            const WallForce f = wall_force<Mode, false, kFriction>(
+                gw, delta, ri, mi, nx, ny, nz, vxi, vyi, vzi - vwall, wxi, wyi, wzi, xix, xiy, xiz, dt);
+            s[0] += f.fx;
+            s[1] += f.fy;
+            s[2] += f.fz;
+            if constexpr (Tally) fwall += f.fz;
+            if constexpr (kFriction) {
+              whx[h] = xix;
+              why[h] = xiy;
+              whz[h] = xiz;
+              s[3] -= ri * f.cx;
+              s[4] -= ri * f.cy;
+              s[5] -= ri * f.cz;
+            }
           }
-          const real mi = Poly ? real(1) / inv_mass[i] : mono_m;  // only a touching wall needs it
-          real ux = vxi, uy = vyi, uz = vzi - vwall;
-          real xix = 0, xiy = 0, xiz = 0;
-          if constexpr (kFriction) {
-            ux -= ri * (wyi * nz - wzi * ny);
-            uy -= ri * (wzi * nx - wxi * nz);
-            uz -= ri * (wxi * ny - wyi * nx);
-            xix = whx[h];
-            xiy = why[h];
-            xiz = whz[h];
-          }
-          const ContactResult c =
-              hertz_mindlin<Mode>(gw, delta, ri, mi, nx, ny, nz, ux, uy, uz, xix, xiy, xiz, dt);
-          sfx += c.fn * nx + c.ftx;
-          sfy += c.fn * ny + c.fty;
-          sfz += c.fn * nz + c.ftz;
-          if constexpr (Tally) fwall += c.fn * nz + c.ftz;
-          if constexpr (kFriction) {
-            whx[h] = xix;
-            why[h] = xiy;
-            whz[h] = xiz;
-            stx -= ri * (ny * c.ftz - nz * c.fty);
-            sty -= ri * (nz * c.ftx - nx * c.ftz);
-            stz -= ri * (nx * c.fty - ny * c.ftx);
-          }
-        }
-        fx[i] = static_cast<real>(sfx);
-        fy[i] = static_cast<real>(sfy);
-        fz[i] = static_cast<real>(sfz);
-        if constexpr (kFriction) {
-          tx[i] = static_cast<real>(stx);
-          ty[i] = static_cast<real>(sty);
-          tz[i] = static_cast<real>(stz);
-        }
-        if constexpr (Tally) fwz[i] = static_cast<real>(fwall);
-        if (kicked) {
-          const real fxi = fx[i], fyi = fy[i], fzi = fz[i];
-          const real a = kh * inv_mass[i];
-          const real vx1 = vxi + (a * fxi + kh * kgx), vy1 = vyi + (a * fyi + kh * kgy),
-                     vz1 = vzi + (a * fzi + kh * kgz);
-          vx_out[i] = vx1;
-          vy_out[i] = vy1;
-          vz_out[i] = vz1;
-          real wx1 = 0, wy1 = 0, wz1 = 0, txi = 0, tyi = 0, tzi = 0;
-          if (krot) {
-            txi = tx[i];
-            tyi = ty[i];
-            tzi = tz[i];
-            const real b = kh * inv_inertia[i];
-            wx1 = wx[i] + b * txi;
-            wy1 = wy[i] + b * tyi;
-            wz1 = wz[i] + b * tzi;
-            wx_out[i] = wx1;
-            wy_out[i] = wy1;
-            wz_out[i] = wz1;
-          }
-          if constexpr (Tally) {
-            double power = double(fxi) * vx1 + double(fyi) * vy1 + double(fzi) * vz1;
-            if (krot) power += double(txi) * wx1 + double(tyi) * wy1 + double(tzi) * wz1;
-            const double pwall = double(fwz[i]) * double(vwall);
-            wc[i] += 0.5 * kdt * (pc[i] + power);
-            ww[i] += 0.5 * kdt * (pw[i] + pwall);
-            pc[i] = power;
-            pw[i] = pwall;
-          }
+          const GrainSink sink{fx, fy, fz, tx, ty, tz, fwz, inv_mass, inv_inertia, wx, wy, wz,
+                               vx_out, vy_out, vz_out, wx_out, wy_out, wz_out, wc, ww, pc, pw,
+                               kh, kgx, kgy, kgz, kdt, kicked, krot};
+          sink.template store<kFriction, Tally>(i, vxi, vyi, vzi, s[0], s[1], s[2], s[3], s[4],
+                                                s[5], fwall, vwall);
         }
       }
     }

@@ -220,6 +220,58 @@ TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
   }
 }
 
+// The instances that pile does not reach, where the vector instance has its own wall loop: one
+// radius, a lid the top grains press on, the energy ledger (wall force and work), and a batch of
+// two piles tapped at different times. Returns the state and the ledger by id.
+std::vector<double> run_batch_isa(ForceIsa isa) {
+  const ForceIsa before = force_isa();
+  EXPECT_TRUE(set_force_isa(isa));
+  EngineConfig c = paper_config(0.5, 0.5);
+  c.container_radius = 0.004;
+  c.tally = true;
+  c.lid = true;
+  std::vector<GrainSet> piles;
+  double top = 0;
+  for (std::uint64_t q = 0; q < 2; ++q) {
+    piles.push_back(lattice_column(std::vector<double>(150, 1.0e-3), c.container_radius, 0.0, 1.1e-3, 5 + q));
+    for (std::size_t i = 0; i < piles.back().size(); ++i)
+      top = std::max(top, piles.back().z[i] + piles.back().radius[i]);
+  }
+  c.lid_height = top - 5e-6;  // the top grains overlap it by 5 um (1 % of a radius)
+  System s(c, piles);
+  EXPECT_FALSE(s.features().polydisperse);
+  s.run(2000);
+  s.start_tap(0, 0.001, kOmega);
+  s.run(2000);
+  s.start_tap(1, 0.002, kOmega);
+  s.run(2000);
+  set_force_isa(before);
+  std::vector<double> out = state_by_id(s);
+  const auto n = static_cast<std::size_t>(s.size());
+  out.resize(out.size() + 2 * n);
+  for (index_t i = 0; i < s.size(); ++i) {
+    const auto k = 6 * n + 2 * static_cast<std::size_t>(s.id()[i]);
+    out[k] = s.work_contact()[static_cast<std::size_t>(i)];
+    out[k + 1] = s.work_wall()[static_cast<std::size_t>(i)];
+  }
+  return out;
+}
+
+TEST(Engine, EveryForceInstructionSetAgreesWithLidLedgerBatchAndOneRadius) {
+  if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
+  const auto a = run_batch_isa(ForceIsa::base), b = run_batch_isa(ForceIsa::avx512);
+  ASSERT_EQ(a.size(), b.size());
+  std::size_t differ = 0, wall_work = 0;
+  for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+  // The ledger's wall work is nonzero only for grains that touched a moving floor or lid.
+  for (std::size_t k = a.size() * 6 / 8 + 1; k < a.size(); k += 2) wall_work += a[k] != 0;
+  std::cout << "[engine] lid, ledger, 2 piles, one radius: base vs avx512 after 6000 steps: " << differ
+            << " of " << a.size() << " values differ (tolerance 0, bitwise); " << wall_work
+            << " grains did wall work\n";
+  EXPECT_EQ(differ, 0u);
+  EXPECT_GT(wall_work, 0u);
+}
+
 TEST(Engine, HistorySurvivesReorderingBitwise) {
   const auto a = run_pile(2, 1, 6000, true), b = run_pile(2, 0, 6000, true);
   std::size_t differ = 0;

@@ -425,9 +425,10 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       // a test per slot cost more than the additions (docs/performance.md).
       if constexpr (kVector) {
         // Blocks of grains: the walls' contact law runs as one vector loop over the block's
-        // grains that touch a wall (a fifth of a settled pile), where a branchy scalar law per
-        // grain cost a sixth of the step. Each grain still adds its walls after its pairs and in
-        // wall order, so the sums are those of the grain-by-grain loop bit for bit.
+        // grains that touch a wall (about a fifth of a settled pile in the paper's silo), where a
+        // branchy scalar law per grain cost a sixth of the step. Each grain still adds its walls
+        // after its pairs and in wall order, so the sums are those of the grain-by-grain loop bit
+        // for bit.
         for (index_t ib = g0; ib < g1; ib += kStage) {
           const index_t ie = std::min<index_t>(ib + kStage, g1);
           GrainSums acc;

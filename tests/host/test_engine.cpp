@@ -221,15 +221,16 @@ TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
 }
 
 // The instances that pile does not reach, where the vector instance has its own wall loop: one
-// radius, a lid the top grains press on, the energy ledger (wall force and work), and a batch of
-// two piles tapped at different times. Returns the state and the ledger by id.
-std::vector<double> run_batch_isa(ForceIsa isa) {
+// radius, a lid the top grains start 5 um into (they touch it until gravity pulls them off, so its
+// histories are also cleared), the energy ledger (wall force and work), and a batch of two piles
+// tapped at different times. Returns the state and then the ledger (work_contact, work_wall) by id.
+std::vector<double> run_batch_isa(ForceIsa isa, bool lid = true) {
   const ForceIsa before = force_isa();
   EXPECT_TRUE(set_force_isa(isa));
   EngineConfig c = paper_config(0.5, 0.5);
   c.container_radius = 0.004;
   c.tally = true;
-  c.lid = true;
+  c.lid = lid;
   std::vector<GrainSet> piles;
   double top = 0;
   for (std::uint64_t q = 0; q < 2; ++q) {
@@ -261,15 +262,21 @@ TEST(Engine, EveryForceInstructionSetAgreesWithLidLedgerBatchAndOneRadius) {
   if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
   const auto a = run_batch_isa(ForceIsa::base), b = run_batch_isa(ForceIsa::avx512);
   ASSERT_EQ(a.size(), b.size());
+  const std::size_t n = a.size() / 8;
   std::size_t differ = 0, wall_work = 0;
   for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
   // The ledger's wall work is nonzero only for grains that touched a moving floor or lid.
-  for (std::size_t k = a.size() * 6 / 8 + 1; k < a.size(); k += 2) wall_work += a[k] != 0;
+  for (std::size_t i = 0; i < n; ++i) wall_work += a[6 * n + 2 * i + 1] != 0;
+  // Without the lid the trajectories must differ, or the lid's code was never run.
+  const auto open = run_batch_isa(ForceIsa::base, false);
+  std::size_t lid_moved = 0;
+  for (std::size_t k = 0; k < 6 * n; ++k) lid_moved += a[k] != open[k];
   std::cout << "[engine] lid, ledger, 2 piles, one radius: base vs avx512 after 6000 steps: " << differ
             << " of " << a.size() << " values differ (tolerance 0, bitwise); " << wall_work
-            << " grains did wall work\n";
+            << " grains did wall work; the lid changed " << lid_moved << " of " << 6 * n << " state values\n";
   EXPECT_EQ(differ, 0u);
   EXPECT_GT(wall_work, 0u);
+  EXPECT_GT(lid_moved, 0u);
 }
 
 TEST(Engine, HistorySurvivesReorderingBitwise) {

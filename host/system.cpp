@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <sstream>
 #include <unordered_map>
 
@@ -317,7 +318,7 @@ std::size_t System::buffer_bytes() const {
   for (const auto* v : {&x_, &y_, &z_, &vx_, &vy_, &vz_, &wx_, &wy_, &wz_, &fx_, &fy_, &fz_, &tx_, &ty_, &tz_,
                         &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &wall_xi_x_, &wall_xi_y_,
                         &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_,
-                        &pair_cy_, &pair_cz_, &pair_xi_x_, &pair_xi_y_, &pair_xi_z_})
+                        &pair_cy_, &pair_cz_, &pair_xi_x_, &pair_xi_y_, &pair_xi_z_, &pack_})
     add(*v);
   for (const auto* v : {&id_, &label_, &pile_, &order_, &cell_key_, &cell_count_, &cell_start_, &cell_sorted_,
                         &scratch_index_, &pair_lower_, &pair_offset_, &pair_index_, &pair_first_,
@@ -502,6 +503,10 @@ PairView System::pairview() {
   v.xi_x = pair_xi_x_.empty() ? nullptr : pair_xi_x_.data();
   v.xi_y = pair_xi_y_.empty() ? nullptr : pair_xi_y_.data();
   v.xi_z = pair_xi_z_.empty() ? nullptr : pair_xi_z_.data();
+  if (!pack_.empty()) {
+    const auto addr = reinterpret_cast<std::uintptr_t>(pack_.data());
+    v.pack = pack_.data() + ((64 - addr % 64) % 64) / sizeof(real);
+  }
   return v;
 }
 
@@ -525,6 +530,9 @@ void System::link_pair_scratch() {
     for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(pairs, 0);
     for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? pairs : 0, 0);
     for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
+    // Only the AVX-512 instance reads the pack; offload builds have none.
+    const bool pack = !TAPDEM_OFFLOAD && force_isa_available(ForceIsa::avx512);
+    pack_.assign(pack ? 12 * static_cast<std::size_t>(n_) + 64 / sizeof(real) : 0, 0);
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);

@@ -39,11 +39,12 @@ inline bool history_set(real a, real b, real c) {
   return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
 }
 
-// What the law needs of a pair's two grains: their separation, radii and summed inverse mass, the
-// relative velocity and (with friction) r_i w_i + r_j w_j, summed in an order-free way so the law
-// is antisymmetric: the partner's side would see exactly the opposite values.
+// What the law needs of a pair's two grains: their separation, the sum and product of their radii,
+// their summed inverse mass, the relative velocity and (with friction) r_i w_i + r_j w_j, summed in
+// an order-free way so the law is antisymmetric: the partner's side would see exactly the opposite
+// values.
 struct PairInput {
-  real dx, dy, dz, ri, rj, b, ux, uy, uz, ax, ay, az;
+  real dx, dy, dz, rsum, rprod, b, ux, uy, uz, ax, ay, az;
 };
 
 template <bool Poly, bool Friction>
@@ -55,29 +56,75 @@ inline PairInput pair_input(index_t i, index_t j, const real* x, const real* y, 
   in.dx = x[i] - x[j];
   in.dy = y[i] - y[j];
   in.dz = z[i] - z[j];
-  in.ri = Poly ? rad[i] : mono_r;
-  in.rj = Poly ? rad[j] : mono_r;
+  const real ri = Poly ? rad[i] : mono_r, rj = Poly ? rad[j] : mono_r;
+  in.rsum = ri + rj;
+  in.rprod = ri * rj;
   in.b = Poly ? inv_mass[i] + inv_mass[j] : real(0);
   in.ux = vx[i] - vx[j];
   in.uy = vy[i] - vy[j];
   in.uz = vz[i] - vz[j];
   in.ax = in.ay = in.az = real(0);
   if constexpr (Friction) {
-    in.ax = in.ri * wx[i] + in.rj * wx[j];
-    in.ay = in.ri * wy[i] + in.rj * wy[j];
-    in.az = in.ri * wz[i] + in.rj * wz[j];
+    in.ax = ri * wx[i] + rj * wx[j];
+    in.ay = ri * wy[i] + rj * wy[j];
+    in.az = ri * wz[i] + rj * wz[j];
   }
   return in;
 }
 
-// The vector instance reads its pairs' inputs from a staging block that a scalar loop fills: eight
-// scalar loads cost less than one 8-wide gather on the CPUs measured (docs/performance.md), and the
-// law's loop then loads its inputs contiguously.
+// The vector instance reads its pairs' inputs from a staging block, so the law's loop loads them
+// contiguously: an 8-wide gather costs more than eight scalar loads on the CPUs measured
+// (docs/performance.md).
 constexpr index_t kStage = 64;
 struct PairStage {
   alignas(64) real dx[kStage], dy[kStage], dz[kStage], ux[kStage], uy[kStage], uz[kStage];
-  alignas(64) real ri[kStage], rj[kStage], b[kStage], ax[kStage], ay[kStage], az[kStage];
+  alignas(64) real rsum[kStage], rprod[kStage], b[kStage], ax[kStage], ay[kStage], az[kStage];
 };
+
+// With a pack buffer (PairView::pack), the staging reads each grain as three 4-wide rows,
+// [x y z r], [v 1/m], [w 0], and builds four pairs at a time with 4-wide arithmetic and a
+// transpose: a third of the scalar staging's instructions. Every value is the scalar one bit for
+// bit: lane 3 subtracts the partner's row times -1, so r_i - (-r_j) = r_i + r_j exactly.
+constexpr index_t kPack = 12;
+// The rows are 32 bytes in double, wider than the base instance's registers; only the vector
+// instance calls these helpers, so the ABI note GCC gives for the base one does not apply.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+typedef real Row __attribute__((vector_size(4 * sizeof(real))));
+using RowIndexElement = std::conditional_t<sizeof(real) == 8, std::int64_t, std::int32_t>;
+typedef RowIndexElement RowIndex __attribute__((vector_size(4 * sizeof(real))));
+
+inline Row load_row(const real* p) {
+  Row r;
+  __builtin_memcpy(&r, p, sizeof r);
+  return r;
+}
+inline void store_row(real* p, Row r) { __builtin_memcpy(p, &r, sizeof r); }
+
+// Rows a, b, c, d to columns: o_k = (a_k, b_k, c_k, d_k). The shuffles are the ones each width
+// has as single instructions (per-128-bit unpacks for double, whole-register ones for float).
+inline void transpose_rows(Row a, Row b, Row c, Row d, real* o0, real* o1, real* o2, real* o3) {
+  if constexpr (sizeof(real) == 8) {
+    const Row t0 = __builtin_shuffle(a, b, RowIndex{0, 4, 2, 6});
+    const Row t1 = __builtin_shuffle(a, b, RowIndex{1, 5, 3, 7});
+    const Row t2 = __builtin_shuffle(c, d, RowIndex{0, 4, 2, 6});
+    const Row t3 = __builtin_shuffle(c, d, RowIndex{1, 5, 3, 7});
+    store_row(o0, __builtin_shuffle(t0, t2, RowIndex{0, 1, 4, 5}));
+    store_row(o1, __builtin_shuffle(t1, t3, RowIndex{0, 1, 4, 5}));
+    store_row(o2, __builtin_shuffle(t0, t2, RowIndex{2, 3, 6, 7}));
+    store_row(o3, __builtin_shuffle(t1, t3, RowIndex{2, 3, 6, 7}));
+  } else {
+    const Row t0 = __builtin_shuffle(a, b, RowIndex{0, 4, 1, 5});
+    const Row t1 = __builtin_shuffle(a, b, RowIndex{2, 6, 3, 7});
+    const Row t2 = __builtin_shuffle(c, d, RowIndex{0, 4, 1, 5});
+    const Row t3 = __builtin_shuffle(c, d, RowIndex{2, 6, 3, 7});
+    store_row(o0, __builtin_shuffle(t0, t2, RowIndex{0, 1, 4, 5}));
+    store_row(o1, __builtin_shuffle(t0, t2, RowIndex{2, 3, 6, 7}));
+    store_row(o2, __builtin_shuffle(t1, t3, RowIndex{0, 1, 4, 5}));
+    store_row(o3, __builtin_shuffle(t1, t3, RowIndex{2, 3, 6, 7}));
+  }
+}
+#pragma GCC diagnostic pop
 
 // Where wall w (floor, side or lid) meets a grain at (x, y, z) of radius r: the overlap (<= 0:
 // apart) and the unit normal pointing into the grain.
@@ -299,6 +346,30 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       k1 = g1 < n ? pv.offset[g1] : np;
     }
 #endif
+    // The pack rows of this thread's grains; a barrier, as pass 1 reads the other threads' too.
+    [[maybe_unused]] real* pack = kVector ? pv.pack : nullptr;
+    if constexpr (kVector) {
+      if (pack != nullptr) {
+        for (index_t i = g0; i < g1; ++i) {
+          real* o = pack + kPack * i;
+          o[0] = x[i];
+          o[1] = y[i];
+          o[2] = z[i];
+          o[3] = Poly ? rad[i] : mono_r;
+          o[4] = vx[i];
+          o[5] = vy[i];
+          o[6] = vz[i];
+          o[7] = Poly ? inv_mass[i] : real(0);
+          if constexpr (kFriction) {
+            o[8] = wx[i];
+            o[9] = wy[i];
+            o[10] = wz[i];
+            o[11] = real(0);
+          }
+        }
+#pragma omp barrier
+      }
+    }
     {
       // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results
       // (and a broken contact forgets its tangential spring): the scalar build skips its law, the
@@ -307,8 +378,34 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       for (index_t kb = k0; kb < k1; kb += kVector ? kStage : k1 - k0) {
         const index_t ke = kVector ? std::min<index_t>(kb + kStage, k1) : k1;
         [[maybe_unused]] PairStage st;
+        [[maybe_unused]] index_t kr = kb;  // first pair the scalar staging does
         if constexpr (kVector) {
-          for (index_t k = kb; k < ke; ++k) {
+          if (pack != nullptr) {
+            const Row flip = {1, 1, 1, -1};
+            for (; kr + 4 <= ke; kr += 4) {
+              Row d[4], u[4];
+              [[maybe_unused]] Row a[4];
+              for (int q = 0; q < 4; ++q) {
+                const real* pi = pack + kPack * first[kr + q];
+                const real* pj = pack + kPack * second[kr + q];
+                d[q] = load_row(pi) - load_row(pj) * flip;
+                u[q] = load_row(pi + 4) - load_row(pj + 4) * flip;
+                if constexpr (kFriction) {
+                  const Row bi = {pi[3], pi[3], pi[3], pi[3]}, bj = {pj[3], pj[3], pj[3], pj[3]};
+                  a[q] = __builtin_shuffle(bi * load_row(pi + 8) + bj * load_row(pj + 8), bi * bj,
+                                           RowIndex{0, 1, 2, 7});
+                } else if constexpr (Poly) {
+                  st.rprod[kr - kb + q] = pi[3] * pj[3];
+                }
+              }
+              const index_t l = kr - kb;
+              transpose_rows(d[0], d[1], d[2], d[3], st.dx + l, st.dy + l, st.dz + l, st.rsum + l);
+              transpose_rows(u[0], u[1], u[2], u[3], st.ux + l, st.uy + l, st.uz + l, st.b + l);
+              if constexpr (kFriction)
+                transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
+            }
+          }
+          for (index_t k = kr; k < ke; ++k) {
             // Scalar on purpose: the empty asm keeps GCC from vectorising this loop with gathers.
             asm volatile("");
             const PairInput in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy,
@@ -321,8 +418,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             st.uy[l] = in.uy;
             st.uz[l] = in.uz;
             if constexpr (Poly) {
-              st.ri[l] = in.ri;
-              st.rj[l] = in.rj;
+              st.rsum[l] = in.rsum;
+              st.rprod[l] = in.rprod;
               st.b[l] = in.b;
             }
             if constexpr (kFriction) {
@@ -344,8 +441,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             in.dx = st.dx[l];
             in.dy = st.dy[l];
             in.dz = st.dz[l];
-            in.ri = Poly ? st.ri[l] : mono_r;
-            in.rj = Poly ? st.rj[l] : mono_r;
+            in.rsum = Poly ? st.rsum[l] : mono_r + mono_r;
+            in.rprod = Poly ? st.rprod[l] : real(0);
             in.b = Poly ? st.b[l] : real(0);
             in.ux = st.ux[l];
             in.uy = st.uy[l];
@@ -357,8 +454,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy, vz, wx, wy, wz,
                                              rad, inv_mass, mono_r);
           }
-          const real dx = in.dx, dy = in.dy, dz = in.dz, ri = in.ri, rj = in.rj;
-          const real rsum = ri + rj;
+          const real dx = in.dx, dy = in.dy, dz = in.dz, rsum = in.rsum;
           const real r2 = dx * dx + dy * dy + dz * dz;
           const bool on = r2 < rsum * rsum;
           if constexpr (!kVector) {
@@ -378,7 +474,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             const real b = in.b;
             const real inv = real(1) / (r * rsum * b);
             inv_r = rsum * b * inv;
-            r_star = ri * rj * r * b * inv;
+            r_star = in.rprod * r * b * inv;
             m_star = r * rsum * inv;
           } else {
             inv_r = real(1) / r;

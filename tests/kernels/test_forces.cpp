@@ -1,0 +1,160 @@
+// The AVX-512 force instance against the scalar one on a dense random pile: staged pair by pair and
+// from the packed rows (PairView::pack), every force, torque, pair result and history bit for bit.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdint>
+#include <iostream>
+#include <random>
+#include <vector>
+
+#include "kernels/forces.hpp"
+#include "kernels/kernel_support.hpp"
+#include "kernels/neighbor.hpp"
+
+namespace tapdem {
+namespace {
+
+// A jittered cubic lattice whose spacing is a little under a diameter, so most neighbours overlap
+// by up to a few per cent of a radius and some do not touch, moving and spinning at random, with
+// random tangential histories: some contacts stick, some slide.
+struct Pile {
+  Cloud c;
+  std::vector<real> vx, vy, vz, wx, wy, wz, im, ii;
+  index_t n = 0, stride = 32, np = 0;
+  Lists old{1, 32}, nl{1, 32};
+  std::vector<index_t> lower, offset, pair, first, second, slot;
+  std::vector<real> hist[3];
+
+  Pile(bool mono, std::uint64_t seed) {
+    std::mt19937_64 gen(seed);
+    std::uniform_real_distribution<double> jit(-3e-5, 3e-5), vel(-0.05, 0.05), spin(-50, 50);
+    std::uniform_real_distribution<double> rad(0.49e-3, 0.52e-3), h(-2e-6, 2e-6);
+    index_t next = 0;
+    for (int a = 0; a < 9; ++a)
+      for (int b = 0; b < 9; ++b)
+        for (int k = 0; k < 9; ++k) {
+          const double r = mono ? 0.5e-3 : rad(gen);
+          // Ids scrambled against memory order, as after a reorder.
+          c.add(a * 0.98e-3 + jit(gen), b * 0.98e-3 + jit(gen), 1e-3 + k * 0.98e-3 + jit(gen), r,
+                (next++ * 389) % 729);
+        }
+    n = static_cast<index_t>(c.x.size());
+    for (index_t i = 0; i < n; ++i) {
+      vx.push_back(vel(gen)); vy.push_back(vel(gen)); vz.push_back(vel(gen));
+      wx.push_back(spin(gen)); wy.push_back(spin(gen)); wz.push_back(spin(gen));
+      const double m = 2500 * 4.0 / 3.0 * M_PI * std::pow(c.r[i], 3);
+      im.push_back(1 / m);
+      ii.push_back(1 / (0.4 * m * c.r[i] * c.r[i]));
+    }
+    old = Lists(n, stride);
+    nl = Lists(n, stride);
+    build(c, 0.1e-3, old, nl);
+    const std::size_t slots = static_cast<std::size_t>(n) * stride, cap = slots / 2 + 1;
+    lower.resize(n); offset.resize(n); pair.resize(slots);
+    first.resize(cap); second.resize(cap); slot.resize(cap);
+    for (auto& v : hist) v.resize(cap);
+    link_pairs(c.view(), nl.view(), view(nullptr, nullptr), &np, false);
+    for (index_t k = 0; k < np; ++k)
+      for (auto& v : hist) v[k] = h(gen);
+  }
+
+  // The pair view over this pile's list with the given result buffers and pack rows.
+  PairView view(std::vector<real>* res, real* pack) {
+    PairView v;
+    v.stride = stride;
+    v.npairs = np;
+    v.capacity = static_cast<index_t>(first.size());
+    v.lower = lower.data(); v.offset = offset.data(); v.pair = pair.data();
+    v.first = first.data(); v.second = second.data(); v.slot = slot.data();
+    if (res != nullptr) {
+      v.fx = res[0].data(); v.fy = res[1].data(); v.fz = res[2].data();
+      v.cx = res[3].data(); v.cy = res[4].data(); v.cz = res[5].data();
+      v.xi_x = res[6].data(); v.xi_y = res[7].data(); v.xi_z = res[8].data();
+    }
+    v.pack = pack;
+    return v;
+  }
+};
+
+// One force call; returns f and t per grain, then each pair's results and new history.
+std::vector<real> forces(Pile& s, ForceIsa isa, bool packed, TangentialMode mode, bool mono) {
+  EXPECT_TRUE(set_force_isa(isa));
+  const index_t n = s.n;
+  std::vector<real> f[6];
+  for (auto& v : f) v.assign(n, 0);
+  std::vector<real> res[9];
+  for (auto& v : res) v.assign(s.first.size(), 0);
+  for (int a = 0; a < 3; ++a) res[6 + a] = s.hist[a];
+  std::vector<real> pack(12 * static_cast<std::size_t>(n) + 64 / sizeof(real), real(-1));
+  const auto addr = reinterpret_cast<std::uintptr_t>(pack.data());
+  real* rows = pack.data() + ((64 - addr % 64) % 64) / sizeof(real);
+  ParticleView p = s.c.view();
+  p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
+  p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
+  p.fx = f[0].data(); p.fy = f[1].data(); p.fz = f[2].data();
+  p.tx = f[3].data(); p.ty = f[4].data(); p.tz = f[5].data();
+  p.inv_mass = s.im.data(); p.inv_inertia = s.ii.data();
+  std::vector<real> wh[3];
+  for (auto& v : wh) v.assign(kNumWalls * static_cast<std::size_t>(n), 0);
+  WallHistoryView w{n, wh[0].data(), wh[1].data(), wh[2].data()};
+  ContainerState box;
+  box.radius = 0.05;  // far: the walls do not read the pack, the ISA test of the engine has them
+  box.z_floor[0] = 0;
+  Features feat;
+  feat.tangential = mode;
+  feat.polydisperse = !mono;
+  feat.moving_walls = false;
+  ForceParams prm;
+  prm.grain.e_star = 3.5e10;
+  prm.grain.g_star = 1.3e10;
+  prm.grain.damp = 0.5;
+  prm.grain.mu = mode == TangentialMode::none ? 0 : 0.5;
+  prm.grain.t_ratio = std::sqrt(4 * prm.grain.g_star / prm.grain.e_star);
+  prm.wall = prm.grain;
+  prm.dt = 1e-7;
+  prm.mono_radius = 0.5e-3;
+  prm.mono_mass = 1 / s.im[0];
+  contact_forces(feat, p, s.nl.view(), s.view(res, packed ? rows : nullptr), w, box, prm, nullptr,
+                 nullptr, false);
+  std::vector<real> out;
+  for (auto& v : f) out.insert(out.end(), v.begin(), v.end());
+  for (auto& v : res) out.insert(out.end(), v.begin(), v.begin() + s.np);
+  return out;
+}
+
+TEST(Forces, PackedRowsStageThePairsBitForBit) {
+  if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
+  const ForceIsa before = force_isa();
+  struct Case { const char* name; TangentialMode mode; bool mono; };
+  for (const Case cs : {Case{"capped", TangentialMode::capped, false},
+                        Case{"liggghts", TangentialMode::liggghts, false},
+                        Case{"frictionless", TangentialMode::none, false},
+                        Case{"capped, one radius", TangentialMode::capped, true}}) {
+    Pile s(cs.mono, 17);
+    const auto a = forces(s, ForceIsa::base, false, cs.mode, cs.mono);
+    const auto b = forces(s, ForceIsa::avx512, false, cs.mode, cs.mono);
+    const auto c = forces(s, ForceIsa::avx512, true, cs.mode, cs.mono);
+    ASSERT_EQ(a.size(), c.size());
+    std::size_t differ_b = 0, differ_c = 0, touching = 0;
+    for (std::size_t k = 0; k < a.size(); ++k) {
+      differ_b += a[k] != b[k];
+      differ_c += a[k] != c[k];
+    }
+    // The pair results follow the 6 n grain sums, pair fx first.
+    const std::size_t np = static_cast<std::size_t>(s.np), off = 6 * static_cast<std::size_t>(s.n);
+    for (std::size_t k = 0; k < np; ++k) touching += a[off + k] != 0;
+    std::cout << "[forces] " << cs.name << ": " << np << " pairs, " << touching
+              << " touching; base vs avx512 staged pair by pair: "
+              << differ_b << ", from packed rows: " << differ_c << " of " << a.size()
+              << " values differ (tolerance 0, bitwise)\n";
+    EXPECT_GT(touching, np / 4) << cs.name;
+    EXPECT_LT(touching, np) << cs.name;
+    EXPECT_EQ(differ_b, 0u) << cs.name;
+    EXPECT_EQ(differ_c, 0u) << cs.name;
+  }
+  set_force_isa(before);
+}
+
+}  // namespace
+}  // namespace tapdem

@@ -506,6 +506,8 @@ PairView System::pairview() {
   if (!pack_.empty()) {
     const auto addr = reinterpret_cast<std::uintptr_t>(pack_.data());
     v.pack = pack_.data() + ((64 - addr % 64) % 64) / sizeof(real);
+    v.pack_rows = pack_rows_;
+    v.pack_reach = pack_reach_;
   }
   return v;
 }
@@ -532,7 +534,9 @@ void System::link_pair_scratch() {
     for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
     // Only the AVX-512 instance reads the pack; offload builds have none.
     const bool pack = !TAPDEM_OFFLOAD && force_isa_available(ForceIsa::avx512);
-    pack_.assign(pack ? 12 * static_cast<std::size_t>(n_) + 64 / sizeof(real) : 0, 0);
+    // 2,048 rows per thread (kRingRows in forces.cpp): 192 KiB each in double, whatever the pile.
+    pack_rows_ = pack ? 2048 * static_cast<index_t>(std::max(1, omp_get_max_threads())) : 0;
+    pack_.assign(pack ? 12 * static_cast<std::size_t>(pack_rows_) + 64 / sizeof(real) : 0, 0);
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);
@@ -549,6 +553,14 @@ void System::link_pair_scratch() {
                          std::to_string(slots) + " slots): internal error, please report");
   npairs_ = np;
   if (torque) pair_history_from_slots(nview(cur_), pairview(), on_device_);
+  if (!pack_.empty()) {
+    // How far apart in memory a pair's grains lie, so the force kernel tests its rows' reach
+    // once per block of pairs instead of pair by pair.
+    index_t reach = 0;
+    for (index_t k = 0; k < npairs_; ++k)
+      reach = std::max(reach, static_cast<index_t>(std::abs(pair_first_[k] - pair_second_[k])));
+    pack_reach_ = reach;
+  }
 }
 
 WallHistoryView System::wview() {

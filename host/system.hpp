@@ -231,6 +231,7 @@ class System {
   std::vector<real> pair_fx_, pair_fy_, pair_fz_, pair_cx_, pair_cy_, pair_cz_;
   std::vector<real> pair_xi_x_, pair_xi_y_, pair_xi_z_;
   std::vector<real> pack_;  // PairView::pack (with 64 bytes of slack for its alignment)
+  index_t pack_rows_ = 0, pack_reach_ = -1;
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
   std::vector<real> scratch_real_;
   std::vector<index_t> scratch_index_;

@@ -2,6 +2,7 @@
 // is compiled once per instruction set (TAPDEM_FORCE_NS); forces_dispatch.cpp picks one at run time.
 #include "forces.hpp"
 
+#include <algorithm>
 #include <bit>
 #include <cmath>
 #include <cstdint>
@@ -86,6 +87,7 @@ struct PairStage {
 // transpose: a third of the scalar staging's instructions. Every value is the scalar one bit for
 // bit: lane 3 subtracts the partner's row times -1, so r_i - (-r_j) = r_i + r_j exactly.
 constexpr index_t kPack = 12;
+constexpr index_t kRingRows = 2048;  // most rows a thread's ring uses (192 KiB in double)
 // The rows are 32 bytes in double, wider than the base instance's registers; only the vector
 // instance calls these helpers, so the ABI note GCC gives for the base one does not apply.
 #pragma GCC diagnostic push
@@ -346,30 +348,23 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       k1 = g1 < n ? pv.offset[g1] : np;
     }
 #endif
-    // The pack rows of this thread's grains; a barrier, as pass 1 reads the other threads' too.
-    [[maybe_unused]] real* pack = kVector ? pv.pack : nullptr;
-    if constexpr (kVector) {
-      if (pack != nullptr) {
-        for (index_t i = g0; i < g1; ++i) {
-          real* o = pack + kPack * i;
-          o[0] = x[i];
-          o[1] = y[i];
-          o[2] = z[i];
-          o[3] = Poly ? rad[i] : mono_r;
-          o[4] = vx[i];
-          o[5] = vy[i];
-          o[6] = vz[i];
-          o[7] = Poly ? inv_mass[i] : real(0);
-          if constexpr (kFriction) {
-            o[8] = wx[i];
-            o[9] = wy[i];
-            o[10] = wz[i];
-            o[11] = real(0);
-          }
-        }
-#pragma omp barrier
+    // This thread's ring of pack rows (PairView::pack). Rows are written just ahead of the pairs
+    // that read them, so they are still in the core's cache and cost no memory traffic of their
+    // own; a pair whose partner the ring does not hold (another thread's grain, or one further
+    // ahead than the ring reaches) is staged from the arrays.
+    [[maybe_unused]] real* ring = nullptr;
+    [[maybe_unused]] index_t ring_mask = 0, built = g0;
+#if TAPDEM_FORCE_VECTOR
+    if (pv.pack != nullptr) {
+      const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
+      index_t rows = std::min<index_t>(pv.pack_rows / nt, kRingRows);
+      while (rows & (rows - 1)) rows &= rows - 1;  // a power of two, so a slot is i & mask
+      if (rows >= kStage) {
+        ring = pv.pack + static_cast<std::size_t>(t) * rows * kPack;
+        ring_mask = rows - 1;
       }
     }
+#endif
     {
       // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results
       // (and a broken contact forgets its tangential spring): the scalar build skips its law, the
@@ -378,35 +373,10 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       for (index_t kb = k0; kb < k1; kb += kVector ? kStage : k1 - k0) {
         const index_t ke = kVector ? std::min<index_t>(kb + kStage, k1) : k1;
         [[maybe_unused]] PairStage st;
-        [[maybe_unused]] index_t kr = kb;  // first pair the scalar staging does
         if constexpr (kVector) {
-          if (pack != nullptr) {
-            const Row flip = {1, 1, 1, -1};
-            for (; kr + 4 <= ke; kr += 4) {
-              Row d[4], u[4];
-              [[maybe_unused]] Row a[4];
-              for (int q = 0; q < 4; ++q) {
-                const real* pi = pack + kPack * first[kr + q];
-                const real* pj = pack + kPack * second[kr + q];
-                d[q] = load_row(pi) - load_row(pj) * flip;
-                u[q] = load_row(pi + 4) - load_row(pj + 4) * flip;
-                if constexpr (kFriction) {
-                  const Row bi = {pi[3], pi[3], pi[3], pi[3]}, bj = {pj[3], pj[3], pj[3], pj[3]};
-                  a[q] = __builtin_shuffle(bi * load_row(pi + 8) + bj * load_row(pj + 8), bi * bj,
-                                           RowIndex{0, 1, 2, 7});
-                } else if constexpr (Poly) {
-                  st.rprod[kr - kb + q] = pi[3] * pj[3];
-                }
-              }
-              const index_t l = kr - kb;
-              transpose_rows(d[0], d[1], d[2], d[3], st.dx + l, st.dy + l, st.dz + l, st.rsum + l);
-              transpose_rows(u[0], u[1], u[2], u[3], st.ux + l, st.uy + l, st.uz + l, st.b + l);
-              if constexpr (kFriction)
-                transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
-            }
-          }
-          for (index_t k = kr; k < ke; ++k) {
-            // Scalar on purpose: the empty asm keeps GCC from vectorising this loop with gathers.
+          // Stages pair k from the arrays.
+          auto stage_scalar = [&](index_t k) {
+            // Scalar on purpose: the empty asm keeps GCC from vectorising this with gathers.
             asm volatile("");
             const PairInput in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy,
                                                              vz, wx, wy, wz, rad, inv_mass, mono_r);
@@ -427,7 +397,94 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               st.ay[l] = in.ay;
               st.az[l] = in.az;
             }
+          };
+          index_t kr = kb;  // first pair left to the scalar staging
+          if (ring != nullptr) {
+            // Rows are written in grain order, so the ring holds the grains [wlo, built). Owners
+            // only grow along the list and partners lie near them on either side (cell order), so
+            // the ring reaches half its length past the block's first owner and keeps the other
+            // half behind it. Writing that far ahead lets each row's scalar stores retire before
+            // its 4-wide loads come (a load cannot take its value from several pending stores);
+            // a 32nd less keeps the rows being written half a page from the owners' rows being
+            // read, where exactly half the ring (a multiple of 4 KiB) made every owner's loads wait
+            // on those stores (4 KiB aliasing): either cost the whole gain.
+            const index_t ahead = (ring_mask + 1) / 2 - (ring_mask + 1) / 32;
+            const index_t hi = std::min(g1, first[kb] + ahead);
+            for (; built < hi; ++built) {
+              real* o = ring + kPack * (built & ring_mask);
+              const index_t i = built;
+              o[0] = x[i];
+              o[1] = y[i];
+              o[2] = z[i];
+              o[3] = Poly ? rad[i] : mono_r;
+              o[4] = vx[i];
+              o[5] = vy[i];
+              o[6] = vz[i];
+              o[7] = Poly ? inv_mass[i] : real(0);
+              if constexpr (kFriction) {
+                o[8] = wx[i];
+                o[9] = wy[i];
+                o[10] = wz[i];
+                o[11] = real(0);
+              }
+            }
+            const index_t wlo = std::max(g0, built - ring_mask - 1);
+            const Row flip = {1, 1, 1, -1};
+            // Whether every pair of the block is inside, from the list's reach when the host gives
+            // it (no pair's grains further apart in memory than that), else from the block's
+            // partners: a test per four pairs cost the whole gain, and even this loop half of it.
+            const index_t span_lo = first[kb], span_hi = first[ke - 1];
+            bool inside;
+            if (pv.pack_reach >= 0) {
+              inside = span_hi + pv.pack_reach < built && span_lo - pv.pack_reach >= wlo;
+            } else {
+              index_t near = second[kb], far = span_hi;
+              for (index_t k = kb; k < ke; ++k) {
+                near = std::min(near, second[k]);
+                far = std::max(far, second[k]);
+              }
+              inside = far < built && near >= wlo;
+            }
+            // Four pairs from their rows: 4-wide differences, then a transpose into the stage.
+            auto stage_rows = [&](index_t k4) {
+              Row d[4], u[4];
+              [[maybe_unused]] Row a[4];
+              for (int q = 0; q < 4; ++q) {
+                const real* pi = ring + kPack * (first[k4 + q] & ring_mask);
+                const real* pj = ring + kPack * (second[k4 + q] & ring_mask);
+                d[q] = load_row(pi) - load_row(pj) * flip;
+                u[q] = load_row(pi + 4) - load_row(pj + 4) * flip;
+                if constexpr (kFriction) {
+                  const Row bi = {pi[3], pi[3], pi[3], pi[3]}, bj = {pj[3], pj[3], pj[3], pj[3]};
+                  a[q] = __builtin_shuffle(bi * load_row(pi + 8) + bj * load_row(pj + 8), bi * bj,
+                                           RowIndex{0, 1, 2, 7});
+                } else if constexpr (Poly) {
+                  st.rprod[k4 - kb + q] = pi[3] * pj[3];
+                }
+              }
+              const index_t l = k4 - kb;
+              transpose_rows(d[0], d[1], d[2], d[3], st.dx + l, st.dy + l, st.dz + l, st.rsum + l);
+              transpose_rows(u[0], u[1], u[2], u[3], st.ux + l, st.uy + l, st.uz + l, st.b + l);
+              if constexpr (kFriction)
+                transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
+            };
+            if (inside) {
+              for (; kr + 4 <= ke; kr += 4) stage_rows(kr);
+            } else {
+              for (; kr + 4 <= ke; kr += 4) {
+                const index_t f = std::max(std::max(second[kr], second[kr + 1]),
+                                           std::max(second[kr + 2], std::max(second[kr + 3], first[kr + 3])));
+                const index_t m = std::min(std::min(second[kr], second[kr + 1]),
+                                           std::min(second[kr + 2], second[kr + 3]));
+                if (f < built && m >= wlo) {
+                  stage_rows(kr);
+                } else {
+                  for (int q = 0; q < 4; ++q) stage_scalar(kr + q);
+                }
+              }
+            }
           }
+          for (; kr < ke; ++kr) stage_scalar(kr);
         }
 #if TAPDEM_OFFLOAD
         TAPDEM_PARALLEL_FOR(on_device)

@@ -52,9 +52,12 @@ struct PairView {
   // [npairs] tangential history of each pair while the list stands, contiguous for the force loop;
   // the neighbor list's slots (xi_x of NeighborView) get it back before a rebuild or a host read.
   real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;
-  // [12 n], 64-byte aligned, host only: rows of each grain's state that the AVX-512 force instance
-  // rebuilds every call and stages its pairs from (forces.cpp); nullptr: it stages pair by pair.
+  // [12 pack_rows], 64-byte aligned, host only: rings of rows of grain state, one per thread,
+  // that the AVX-512 force instance writes and stages its pairs from (forces.cpp); nullptr: it
+  // stages pair by pair.
   real *pack = nullptr;
+  index_t pack_rows = 0;
+  index_t pack_reach = -1;  // the largest |first - second| of the list (-1: not known)
 };
 
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.

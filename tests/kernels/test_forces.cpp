@@ -1,9 +1,13 @@
 // The AVX-512 force instance against the scalar one on a dense random pile: staged pair by pair and
-// from the packed rows (PairView::pack), every force, torque, pair result and history bit for bit.
+// from rings of packed rows (PairView::pack) large and small (where many pairs fall outside and
+// are staged from the arrays), every force, torque, pair result and history bit for bit.
 #include <gtest/gtest.h>
+#include <omp.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <iostream>
 #include <random>
 #include <vector>
@@ -60,7 +64,7 @@ struct Pile {
   }
 
   // The pair view over this pile's list with the given result buffers and pack rows.
-  PairView view(std::vector<real>* res, real* pack) {
+  PairView view(std::vector<real>* res, real* pack, index_t pack_rows = 0, index_t reach = -1) {
     PairView v;
     v.stride = stride;
     v.npairs = np;
@@ -73,12 +77,18 @@ struct Pile {
       v.xi_x = res[6].data(); v.xi_y = res[7].data(); v.xi_z = res[8].data();
     }
     v.pack = pack;
+    v.pack_rows = pack_rows;
+    v.pack_reach = reach;
     return v;
   }
 };
 
 // One force call; returns f and t per grain, then each pair's results and new history.
-std::vector<real> forces(Pile& s, ForceIsa isa, bool packed, TangentialMode mode, bool mono) {
+// ring_rows: rows of pack per thread (0: none); with_reach: tell the kernel the list's reach.
+std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMode mode, bool mono,
+                         bool with_reach = false) {
+  index_t reach = 0;
+  for (index_t k = 0; k < s.np; ++k) reach = std::max(reach, std::abs(s.first[k] - s.second[k]));
   EXPECT_TRUE(set_force_isa(isa));
   const index_t n = s.n;
   std::vector<real> f[6];
@@ -86,9 +96,10 @@ std::vector<real> forces(Pile& s, ForceIsa isa, bool packed, TangentialMode mode
   std::vector<real> res[9];
   for (auto& v : res) v.assign(s.first.size(), 0);
   for (int a = 0; a < 3; ++a) res[6 + a] = s.hist[a];
-  std::vector<real> pack(12 * static_cast<std::size_t>(n) + 64 / sizeof(real), real(-1));
+  const index_t rows = ring_rows * omp_get_max_threads();
+  std::vector<real> pack(12 * static_cast<std::size_t>(rows) + 64 / sizeof(real), real(-1));
   const auto addr = reinterpret_cast<std::uintptr_t>(pack.data());
-  real* rows = pack.data() + ((64 - addr % 64) % 64) / sizeof(real);
+  real* ring = pack.data() + ((64 - addr % 64) % 64) / sizeof(real);
   ParticleView p = s.c.view();
   p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
   p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
@@ -115,8 +126,9 @@ std::vector<real> forces(Pile& s, ForceIsa isa, bool packed, TangentialMode mode
   prm.dt = 1e-7;
   prm.mono_radius = 0.5e-3;
   prm.mono_mass = 1 / s.im[0];
-  contact_forces(feat, p, s.nl.view(), s.view(res, packed ? rows : nullptr), w, box, prm, nullptr,
-                 nullptr, false);
+  contact_forces(feat, p, s.nl.view(),
+                 s.view(res, rows > 0 ? ring : nullptr, rows, with_reach ? reach : -1), w, box, prm,
+                 nullptr, nullptr, false);
   std::vector<real> out;
   for (auto& v : f) out.insert(out.end(), v.begin(), v.end());
   for (auto& v : res) out.insert(out.end(), v.begin(), v.begin() + s.np);
@@ -132,26 +144,37 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
                         Case{"frictionless", TangentialMode::none, false},
                         Case{"capped, one radius", TangentialMode::capped, true}}) {
     Pile s(cs.mono, 17);
-    const auto a = forces(s, ForceIsa::base, false, cs.mode, cs.mono);
-    const auto b = forces(s, ForceIsa::avx512, false, cs.mode, cs.mono);
-    const auto c = forces(s, ForceIsa::avx512, true, cs.mode, cs.mono);
+    const auto a = forces(s, ForceIsa::base, 0, cs.mode, cs.mono);
+    const auto b = forces(s, ForceIsa::avx512, 0, cs.mode, cs.mono);
+    // The whole pile fits the large ring; the small one (the least the kernel uses) holds a few
+    // of the lattice's layers, so the pairs reaching further down are staged from the arrays.
+    const auto c = forces(s, ForceIsa::avx512, s.n, cs.mode, cs.mono);
+    const auto d = forces(s, ForceIsa::avx512, 64, cs.mode, cs.mono);
+    // The same with the list's reach known: blocks are then tested without reading their pairs.
+    const auto e = forces(s, ForceIsa::avx512, s.n, cs.mode, cs.mono, true);
+    const auto f = forces(s, ForceIsa::avx512, 64, cs.mode, cs.mono, true);
     ASSERT_EQ(a.size(), c.size());
-    std::size_t differ_b = 0, differ_c = 0, touching = 0;
+    std::size_t differ_b = 0, differ_c = 0, differ_d = 0, differ_e = 0, touching = 0;
     for (std::size_t k = 0; k < a.size(); ++k) {
       differ_b += a[k] != b[k];
       differ_c += a[k] != c[k];
+      differ_d += a[k] != d[k];
+      differ_e += (a[k] != e[k]) + (a[k] != f[k]);
     }
     // The pair results follow the 6 n grain sums, pair fx first.
     const std::size_t np = static_cast<std::size_t>(s.np), off = 6 * static_cast<std::size_t>(s.n);
     for (std::size_t k = 0; k < np; ++k) touching += a[off + k] != 0;
     std::cout << "[forces] " << cs.name << ": " << np << " pairs, " << touching
               << " touching; base vs avx512 staged pair by pair: "
-              << differ_b << ", from packed rows: " << differ_c << " of " << a.size()
+              << differ_b << ", from a large ring of packed rows: " << differ_c << ", a small one: "
+              << differ_d << ", both with the reach known: " << differ_e << " of " << a.size()
               << " values differ (tolerance 0, bitwise)\n";
     EXPECT_GT(touching, np / 4) << cs.name;
     EXPECT_LT(touching, np) << cs.name;
     EXPECT_EQ(differ_b, 0u) << cs.name;
     EXPECT_EQ(differ_c, 0u) << cs.name;
+    EXPECT_EQ(differ_d, 0u) << cs.name;
+    EXPECT_EQ(differ_e, 0u) << cs.name;
   }
   set_force_isa(before);
 }

@@ -403,11 +403,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             // Rows are written in grain order, so the ring holds the grains [wlo, built). Owners
             // only grow along the list and partners lie near them on either side (cell order), so
             // the ring reaches half its length past the block's first owner and keeps the other
-            // half behind it. Writing that far ahead lets each row's scalar stores retire before
-            // its 4-wide loads come (a load cannot take its value from several pending stores);
-            // a 32nd less keeps the rows being written half a page from the owners' rows being
-            // read, where exactly half the ring (a multiple of 4 KiB) made every owner's loads wait
-            // on those stores (4 KiB aliasing): either cost the whole gain.
+            // half behind it. So far ahead, a row's scalar stores have retired before its 4-wide
+            // loads come (a load cannot take its value from several pending stores), and a 32nd
+            // less than half keeps the rows being written half a page from the owners' rows being
+            // read (half the ring is a multiple of 4 KiB). Neither hazard was measured apart: the
+            // variants tried with them also tested every four pairs, which cost the gain.
             const index_t ahead = (ring_mask + 1) / 2 - (ring_mask + 1) / 32;
             const index_t hi = std::min(g1, first[kb] + ahead);
             for (; built < hi; ++built) {

@@ -5,7 +5,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdint>
 #include <sstream>
 #include <unordered_map>
 
@@ -504,8 +503,7 @@ PairView System::pairview() {
   v.xi_y = pair_xi_y_.empty() ? nullptr : pair_xi_y_.data();
   v.xi_z = pair_xi_z_.empty() ? nullptr : pair_xi_z_.data();
   if (!pack_.empty()) {
-    const auto addr = reinterpret_cast<std::uintptr_t>(pack_.data());
-    v.pack = pack_.data() + ((64 - addr % 64) % 64) / sizeof(real);
+    v.pack = pack_aligned(pack_.data());
     v.pack_rows = pack_rows_;
     v.pack_reach = pack_reach_;
   }
@@ -534,9 +532,10 @@ void System::link_pair_scratch() {
     for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
     // Only the AVX-512 instance reads the pack; offload builds have none.
     const bool pack = !TAPDEM_OFFLOAD && force_isa_available(ForceIsa::avx512);
-    // 2,048 rows per thread (kRingRows in forces.cpp): 192 KiB each in double, whatever the pile.
-    pack_rows_ = pack ? 2048 * static_cast<index_t>(std::max(1, omp_get_max_threads())) : 0;
-    pack_.assign(pack ? 12 * static_cast<std::size_t>(pack_rows_) + 64 / sizeof(real) : 0, 0);
+    // A ring per thread, 192 KiB each in double whatever the pile.
+    const int threads = std::max(1, omp_get_max_threads());
+    pack_rows_ = pack ? kPackRowsPerThread * threads : 0;
+    pack_.assign(pack ? pack_reals(threads) : 0, 0);
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);

@@ -84,10 +84,9 @@ struct PairStage {
 
 // With a pack buffer (PairView::pack), the staging reads each grain as three 4-wide rows,
 // [x y z r], [v 1/m], [w 0], and builds four pairs at a time with 4-wide arithmetic and a
-// transpose: a third of the scalar staging's instructions. Every value is the scalar one bit for
-// bit: lane 3 subtracts the partner's row times -1, so r_i - (-r_j) = r_i + r_j exactly.
-constexpr index_t kPack = 12;
-constexpr index_t kRingRows = 2048;  // most rows a thread's ring uses (192 KiB in double)
+// transpose instead of one scalar at a time. Every value is the scalar one bit for bit: lane 3
+// subtracts the partner's row times -1, so r_i - (-r_j) = r_i + r_j exactly.
+constexpr index_t kPack = kPackWidth;
 // The rows are 32 bytes in double, wider than the base instance's registers; only the vector
 // instance calls these helpers, so the ABI note GCC gives for the base one does not apply.
 #pragma GCC diagnostic push
@@ -103,28 +102,20 @@ inline Row load_row(const real* p) {
 }
 inline void store_row(real* p, Row r) { __builtin_memcpy(p, &r, sizeof r); }
 
-// Rows a, b, c, d to columns: o_k = (a_k, b_k, c_k, d_k). The shuffles are the ones each width
-// has as single instructions (per-128-bit unpacks for double, whole-register ones for float).
+// Rows a, b, c, d to columns: o_k = (a_k, b_k, c_k, d_k). The first interleave is the one each
+// width has as a single instruction: per 128-bit half for double (lanes 0 and 2 of a and b, then
+// 1 and 3), across the register for float (lanes 0 and 1, then 2 and 3); double's halves then
+// come out with columns 1 and 2 swapped.
 inline void transpose_rows(Row a, Row b, Row c, Row d, real* o0, real* o1, real* o2, real* o3) {
-  if constexpr (sizeof(real) == 8) {
-    const Row t0 = __builtin_shuffle(a, b, RowIndex{0, 4, 2, 6});
-    const Row t1 = __builtin_shuffle(a, b, RowIndex{1, 5, 3, 7});
-    const Row t2 = __builtin_shuffle(c, d, RowIndex{0, 4, 2, 6});
-    const Row t3 = __builtin_shuffle(c, d, RowIndex{1, 5, 3, 7});
-    store_row(o0, __builtin_shuffle(t0, t2, RowIndex{0, 1, 4, 5}));
-    store_row(o1, __builtin_shuffle(t1, t3, RowIndex{0, 1, 4, 5}));
-    store_row(o2, __builtin_shuffle(t0, t2, RowIndex{2, 3, 6, 7}));
-    store_row(o3, __builtin_shuffle(t1, t3, RowIndex{2, 3, 6, 7}));
-  } else {
-    const Row t0 = __builtin_shuffle(a, b, RowIndex{0, 4, 1, 5});
-    const Row t1 = __builtin_shuffle(a, b, RowIndex{2, 6, 3, 7});
-    const Row t2 = __builtin_shuffle(c, d, RowIndex{0, 4, 1, 5});
-    const Row t3 = __builtin_shuffle(c, d, RowIndex{2, 6, 3, 7});
-    store_row(o0, __builtin_shuffle(t0, t2, RowIndex{0, 1, 4, 5}));
-    store_row(o1, __builtin_shuffle(t0, t2, RowIndex{2, 3, 6, 7}));
-    store_row(o2, __builtin_shuffle(t1, t3, RowIndex{0, 1, 4, 5}));
-    store_row(o3, __builtin_shuffle(t1, t3, RowIndex{2, 3, 6, 7}));
-  }
+  constexpr bool kHalves = sizeof(real) == 8;
+  constexpr RowIndex kFirst = kHalves ? RowIndex{0, 4, 2, 6} : RowIndex{0, 4, 1, 5};
+  constexpr RowIndex kSecond = kHalves ? RowIndex{1, 5, 3, 7} : RowIndex{2, 6, 3, 7};
+  const Row t0 = __builtin_shuffle(a, b, kFirst), t1 = __builtin_shuffle(a, b, kSecond);
+  const Row t2 = __builtin_shuffle(c, d, kFirst), t3 = __builtin_shuffle(c, d, kSecond);
+  store_row(o0, __builtin_shuffle(t0, t2, RowIndex{0, 1, 4, 5}));
+  store_row(kHalves ? o2 : o1, __builtin_shuffle(t0, t2, RowIndex{2, 3, 6, 7}));
+  store_row(kHalves ? o1 : o2, __builtin_shuffle(t1, t3, RowIndex{0, 1, 4, 5}));
+  store_row(o3, __builtin_shuffle(t1, t3, RowIndex{2, 3, 6, 7}));
 }
 #pragma GCC diagnostic pop
 
@@ -357,7 +348,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
 #if TAPDEM_FORCE_VECTOR
     if (pv.pack != nullptr) {
       const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
-      index_t rows = std::min<index_t>(pv.pack_rows / nt, kRingRows);
+      index_t rows = std::min<index_t>(pv.pack_rows / nt, kPackRowsPerThread);
       while (rows & (rows - 1)) rows &= rows - 1;  // a power of two, so a slot is i & mask
       if (rows >= kStage) {
         ring = pv.pack + static_cast<std::size_t>(t) * rows * kPack;
@@ -430,21 +421,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             }
             const index_t wlo = std::max(g0, built - ring_mask - 1);
             const Row flip = {1, 1, 1, -1};
-            // Whether every pair of the block is inside, from the list's reach when the host gives
-            // it (no pair's grains further apart in memory than that), else from the block's
-            // partners: a test per four pairs cost the whole gain, and even this loop half of it.
-            const index_t span_lo = first[kb], span_hi = first[ke - 1];
-            bool inside;
-            if (pv.pack_reach >= 0) {
-              inside = span_hi + pv.pack_reach < built && span_lo - pv.pack_reach >= wlo;
-            } else {
-              index_t near = second[kb], far = span_hi;
-              for (index_t k = kb; k < ke; ++k) {
-                near = std::min(near, second[k]);
-                far = std::max(far, second[k]);
-              }
-              inside = far < built && near >= wlo;
-            }
+            // Whether every pair of the block is inside, from the list's reach (no pair's grains
+            // further apart in memory than that): one comparison per block, where a test per four
+            // pairs cost the whole gain. Without a known reach every four pairs are tested.
+            const bool inside = pv.pack_reach >= 0 && first[ke - 1] + pv.pack_reach < built &&
+                                first[kb] - pv.pack_reach >= wlo;
             // Four pairs from their rows: 4-wide differences, then a transpose into the stage.
             auto stage_rows = [&](index_t k4) {
               Row d[4], u[4];

@@ -2,6 +2,9 @@
 // specialised at compile time for the features a scene uses.
 #pragma once
 
+#include <cstddef>
+#include <cstdint>
+
 #include "hertz.hpp"
 #include "integrate.hpp"
 #include "views.hpp"
@@ -49,6 +52,20 @@ const char* force_isa_name(ForceIsa isa);
 bool force_isa_available(ForceIsa isa);  // built in and supported by this CPU
 ForceIsa force_isa();                    // the one contact_forces uses (default: the best available)
 bool set_force_isa(ForceIsa isa);        // false (and nothing changes) when it is not available
+
+// The AVX-512 instance's rings of packed grain rows (PairView::pack): kPackRowsPerThread rows of
+// kPackWidth reals per thread. The host sizes the buffer with pack_reals and hands the kernel
+// pack_aligned of it (64-byte aligned, so no row straddles more cache lines than it must).
+inline constexpr index_t kPackWidth = 12;
+inline constexpr index_t kPackRowsPerThread = 2048;
+inline std::size_t pack_reals(int threads) {
+  return static_cast<std::size_t>(kPackWidth) * kPackRowsPerThread * static_cast<std::size_t>(threads) +
+         64 / sizeof(real);
+}
+inline real* pack_aligned(real* buf) {
+  const auto addr = reinterpret_cast<std::uintptr_t>(buf);
+  return buf + ((64 - addr % 64) % 64) / sizeof(real);
+}
 
 // One instance per instruction set (forces.cpp compiled once for each).
 namespace force_base {

@@ -97,9 +97,8 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
   for (auto& v : res) v.assign(s.first.size(), 0);
   for (int a = 0; a < 3; ++a) res[6 + a] = s.hist[a];
   const index_t rows = ring_rows * omp_get_max_threads();
-  std::vector<real> pack(12 * static_cast<std::size_t>(rows) + 64 / sizeof(real), real(-1));
-  const auto addr = reinterpret_cast<std::uintptr_t>(pack.data());
-  real* ring = pack.data() + ((64 - addr % 64) % 64) / sizeof(real);
+  std::vector<real> pack(kPackWidth * static_cast<std::size_t>(rows) + 64 / sizeof(real), real(-1));
+  real* ring = pack_aligned(pack.data());
   ParticleView p = s.c.view();
   p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
   p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
@@ -150,7 +149,7 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
     // of the lattice's layers, so the pairs reaching further down are staged from the arrays.
     const auto c = forces(s, ForceIsa::avx512, s.n, cs.mode, cs.mono);
     const auto d = forces(s, ForceIsa::avx512, 64, cs.mode, cs.mono);
-    // The same with the list's reach known: blocks are then tested without reading their pairs.
+    // The same with the list's reach known: a block is then tested once, not every four pairs.
     const auto e = forces(s, ForceIsa::avx512, s.n, cs.mode, cs.mono, true);
     const auto f = forces(s, ForceIsa::avx512, 64, cs.mode, cs.mono, true);
     ASSERT_EQ(a.size(), c.size());

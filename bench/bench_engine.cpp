@@ -117,7 +117,7 @@ void BM_ForcesVariant(benchmark::State& st) {
   set_counters(st, n);
 }
 
-// The force loop's instruction-set instances side by side (arg 0: 0 = base, 1 = avx512) at the
+// The force loop's instruction-set instances side by side (arg 0: 0 = base, 1 = avx512, 2 = avx2) at the
 // engine's default skin of 0.1 mm and at LIGGGHTS's usual 0.5 mm (arg 1, micrometres), N = 10,000,
 // capped and LIGGGHTS tangential laws (arg 2: 0, 1). All instances give the same forces bit for bit.
 void BM_ForcesIsa(benchmark::State& st) {
@@ -143,7 +143,7 @@ BENCHMARK(BM_ContactForces)->Arg(2000)->Arg(10000)->Arg(60000)->Unit(benchmark::
 BENCHMARK(BM_FullStep)->Arg(1000)->Arg(2000)->Arg(10000)->Arg(60000)->Arg(200000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_FullStepSkin)->ArgsProduct({{10000}, {50, 100, 250, 500}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ForcesVariant)->DenseRange(0, 5)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_ForcesIsa)->ArgsProduct({{0, 1}, {100, 500}, {0, 1}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ForcesIsa)->ArgsProduct({{0, 1, 2}, {100, 500}, {0, 1}})->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

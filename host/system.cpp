@@ -530,8 +530,9 @@ void System::link_pair_scratch() {
     for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(pairs, 0);
     for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? pairs : 0, 0);
     for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
-    // Only the AVX-512 instance reads the pack; offload builds have none.
-    const bool pack = !TAPDEM_OFFLOAD && force_isa_available(ForceIsa::avx512);
+    // Only the vector instances read the pack; offload builds have none.
+    const bool pack = !TAPDEM_OFFLOAD && (force_isa_available(ForceIsa::avx512) ||
+                                          force_isa_available(ForceIsa::avx2));
     // A ring per thread, 192 KiB each in double whatever the pile.
     const int threads = std::max(1, omp_get_max_threads());
     pack_rows_ = pack ? kPackRowsPerThread * threads : 0;

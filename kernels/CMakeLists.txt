@@ -25,3 +25,23 @@ if(NOT TAPDEM_OFFLOAD AND TAPDEM_CXX_HAS_V4 AND CMAKE_SYSTEM_PROCESSOR MATCHES "
   target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_avx512>)
   target_compile_definitions(tapdem_kernels PRIVATE TAPDEM_HAVE_FORCE_AVX512=1)
 endif()
+
+# The same vector loop for AVX2 (x86-64-v3: 4 doubles or 8 floats a vector), for the x86-64 CPUs
+# without AVX-512. Its pairs are staged and read contiguously, so it needs no gathers (AVX2's made
+# the gathering loop slower than the scalar one, docs/performance.md); FMA is off with the rest.
+# Without AVX-512's masks GCC 12 if-converts the law's selects only when it may compute both sides
+# of a division or square root (-fno-trapping-math: no FP traps, the IEEE results are unchanged)
+# and does not first sink the frictionless law's loads under the in-contact test (-fno-tree-sink).
+check_cxx_compiler_flag("-march=x86-64-v3" TAPDEM_CXX_HAS_V3)
+if(NOT TAPDEM_OFFLOAD AND TAPDEM_CXX_HAS_V3 AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+  add_library(tapdem_forces_avx2 OBJECT forces.cpp)
+  target_link_libraries(tapdem_forces_avx2 PRIVATE OpenMP::OpenMP_CXX)
+  target_include_directories(tapdem_forces_avx2 PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(tapdem_forces_avx2 PRIVATE ${TAPDEM_OFFLOAD_DEFINE}
+    TAPDEM_REAL_TYPE=${TAPDEM_REAL} TAPDEM_ACCUM_TYPE=${TAPDEM_ACCUM_RESOLVED}
+    TAPDEM_FORCE_NS=force_avx2 TAPDEM_FORCE_VECTOR=1)
+  target_compile_options(tapdem_forces_avx2 PRIVATE ${TAPDEM_KERNEL_FLAGS} -march=x86-64-v3
+    -fno-trapping-math -fno-tree-sink -Wall -Wextra)
+  target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_avx2>)
+  target_compile_definitions(tapdem_kernels PRIVATE TAPDEM_HAVE_FORCE_AVX2=1)
+endif()

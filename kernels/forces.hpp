@@ -44,16 +44,19 @@ void contact_forces(const Features& feat, const ParticleView& p, const NeighborV
                     real* fwall_z, const SecondHalf* kick, bool on_device);
 
 // Instruction sets the host force loop is built for. Every one gives the same numbers bit for bit
-// (no fused multiply-add, selects instead of branches); they differ only in speed. `avx512` exists
-// in x86-64 host builds (not under offload) and runs only where the CPU has AVX-512.
-enum class ForceIsa : int { base = 0, avx512 = 1 };
-inline constexpr int kNumForceIsas = 2;
+// (no fused multiply-add, selects instead of branches); they differ only in speed. `avx512` and
+// `avx2` (the same vector loop at half the width) exist in x86-64 host builds (not under offload)
+// and run only where the CPU has x86-64-v4 or x86-64-v3. The default is the widest available.
+enum class ForceIsa : int { base = 0, avx512 = 1, avx2 = 2 };
+inline constexpr int kNumForceIsas = 3;
+// Whether the instance is the vector loop, which stages its pairs and reads the packed rows.
+inline constexpr bool force_isa_vector(ForceIsa isa) { return isa != ForceIsa::base; }
 const char* force_isa_name(ForceIsa isa);
 bool force_isa_available(ForceIsa isa);  // built in and supported by this CPU
 ForceIsa force_isa();                    // the one contact_forces uses (default: the best available)
 bool set_force_isa(ForceIsa isa);        // false (and nothing changes) when it is not available
 
-// The AVX-512 instance's rings of packed grain rows (PairView::pack): kPackRowsPerThread rows of
+// The vector instances' rings of packed grain rows (PairView::pack): kPackRowsPerThread rows of
 // kPackWidth reals per thread. The host sizes the buffer with pack_reals and hands the kernel
 // pack_aligned of it (64-byte aligned, so no row straddles more cache lines than it must).
 inline constexpr index_t kPackWidth = 12;
@@ -74,6 +77,11 @@ void contact_forces(const Features& feat, const ParticleView& p, const NeighborV
                     real* fwall_z, const SecondHalf* kick, bool on_device);
 }
 namespace force_avx512 {
+void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
+                    const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
+                    real* fwall_z, const SecondHalf* kick, bool on_device);
+}
+namespace force_avx2 {
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, const SecondHalf* kick, bool on_device);

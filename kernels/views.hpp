@@ -53,8 +53,8 @@ struct PairView {
   // the neighbor list's slots (xi_x of NeighborView) get it back before a rebuild or a host read.
   real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;
   // [12 pack_rows], 64-byte aligned, host only: rings of rows of grain state, one per thread,
-  // that the AVX-512 force instance writes and stages its pairs from (forces.cpp); nullptr: it
-  // stages pair by pair.
+  // that the vector force instances write and stage their pairs from (forces.cpp); nullptr: they
+  // stage pair by pair.
   real *pack = nullptr;
   index_t pack_rows = 0;
   index_t pack_reach = -1;  // the largest |first - second| of the list (-1: not known)

@@ -189,8 +189,8 @@ TEST(Engine, OneAndTwoThreadsGiveIdenticalTrajectories) {
   EXPECT_EQ(differ, 0u);
 }
 
-// The force loop's instruction-set instances (scalar with branches, AVX-512 with selects) over a
-// dropped and tapped pile with each tangential law: the vector one must not change a single bit.
+// The force loop's instruction-set instances (scalar with branches; AVX-512 and AVX2 with selects)
+// over a dropped and tapped pile with each tangential law: a vector one must not change a single bit.
 std::vector<double> run_pile_isa(ForceIsa isa, double mu, bool liggghts) {
   const ForceIsa before = force_isa();
   EXPECT_TRUE(set_force_isa(isa));
@@ -205,18 +205,32 @@ std::vector<double> run_pile_isa(ForceIsa isa, double mu, bool liggghts) {
   return state_by_id(s);
 }
 
+// The vector instances this build and CPU have.
+std::vector<ForceIsa> vector_isas() {
+  std::vector<ForceIsa> v;
+  for (int k = 0; k < kNumForceIsas; ++k) {
+    const auto isa = static_cast<ForceIsa>(k);
+    if (force_isa_vector(isa) && force_isa_available(isa)) v.push_back(isa);
+  }
+  return v;
+}
+
 TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
-  if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
+  const auto isas = vector_isas();
+  if (isas.empty()) GTEST_SKIP() << "no AVX-512 or AVX2 on this CPU or build";
   struct Law { const char* name; double mu; bool liggghts; };
   for (const Law law : {Law{"capped", 0.5, false}, Law{"liggghts", 0.5, true}, Law{"frictionless", 0.0, false}}) {
     const auto a = run_pile_isa(ForceIsa::base, law.mu, law.liggghts);
-    const auto b = run_pile_isa(ForceIsa::avx512, law.mu, law.liggghts);
-    ASSERT_EQ(a.size(), b.size());
-    std::size_t differ = 0;
-    for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
-    std::cout << "[engine] " << law.name << " law, base vs avx512 force loop after a pour and a tap (6000 steps): "
-              << differ << " of " << a.size() << " values differ (tolerance 0, bitwise)\n";
-    EXPECT_EQ(differ, 0u) << law.name;
+    for (const ForceIsa isa : isas) {
+      const auto b = run_pile_isa(isa, law.mu, law.liggghts);
+      ASSERT_EQ(a.size(), b.size());
+      std::size_t differ = 0;
+      for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+      std::cout << "[engine] " << law.name << " law, base vs " << force_isa_name(isa)
+                << " force loop after a pour and a tap (6000 steps): " << differ << " of " << a.size()
+                << " values differ (tolerance 0, bitwise)\n";
+      EXPECT_EQ(differ, 0u) << law.name << ", " << force_isa_name(isa);
+    }
   }
 }
 
@@ -259,22 +273,28 @@ std::vector<double> run_batch_isa(ForceIsa isa, bool lid = true) {
 }
 
 TEST(Engine, EveryForceInstructionSetAgreesWithLidLedgerBatchAndOneRadius) {
-  if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
-  const auto a = run_batch_isa(ForceIsa::base), b = run_batch_isa(ForceIsa::avx512);
-  ASSERT_EQ(a.size(), b.size());
+  const auto isas = vector_isas();
+  if (isas.empty()) GTEST_SKIP() << "no AVX-512 or AVX2 on this CPU or build";
+  const auto a = run_batch_isa(ForceIsa::base);
   const std::size_t n = a.size() / 8;
-  std::size_t differ = 0, wall_work = 0;
-  for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+  std::size_t wall_work = 0;
   // The ledger's wall work is nonzero only for grains that touched a moving floor or lid.
   for (std::size_t i = 0; i < n; ++i) wall_work += a[6 * n + 2 * i + 1] != 0;
   // Without the lid the trajectories must differ, or the lid's code was never run.
   const auto open = run_batch_isa(ForceIsa::base, false);
   std::size_t lid_moved = 0;
   for (std::size_t k = 0; k < 6 * n; ++k) lid_moved += a[k] != open[k];
-  std::cout << "[engine] lid, ledger, 2 piles, one radius: base vs avx512 after 6000 steps: " << differ
-            << " of " << a.size() << " values differ (tolerance 0, bitwise); " << wall_work
-            << " grains did wall work; the lid changed " << lid_moved << " of " << 6 * n << " state values\n";
-  EXPECT_EQ(differ, 0u);
+  for (const ForceIsa isa : isas) {
+    const auto b = run_batch_isa(isa);
+    ASSERT_EQ(a.size(), b.size());
+    std::size_t differ = 0;
+    for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+    std::cout << "[engine] lid, ledger, 2 piles, one radius: base vs " << force_isa_name(isa)
+              << " after 6000 steps: " << differ << " of " << a.size() << " values differ (tolerance 0, bitwise)\n";
+    EXPECT_EQ(differ, 0u) << force_isa_name(isa);
+  }
+  std::cout << "[engine] " << wall_work << " grains did wall work; the lid changed " << lid_moved << " of "
+            << 6 * n << " state values\n";
   EXPECT_GT(wall_work, 0u);
   EXPECT_GT(lid_moved, 0u);
 }

@@ -1,4 +1,4 @@
-// The AVX-512 force instance against the scalar one on a dense random pile: staged pair by pair and
+// The vector force instances (AVX-512, AVX2) against the scalar one on a dense random pile: staged pair by pair and
 // from rings of packed rows (PairView::pack) large and small (where many pairs fall outside and
 // are staged from the arrays), every force, torque, pair result and history bit for bit.
 #include <gtest/gtest.h>
@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <iostream>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "kernels/forces.hpp"
@@ -135,7 +136,11 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
 }
 
 TEST(Forces, PackedRowsStageThePairsBitForBit) {
-  if (!force_isa_available(ForceIsa::avx512)) GTEST_SKIP() << "no AVX-512 on this CPU or build";
+  std::vector<ForceIsa> isas;
+  for (int k = 0; k < kNumForceIsas; ++k)
+    if (force_isa_vector(static_cast<ForceIsa>(k)) && force_isa_available(static_cast<ForceIsa>(k)))
+      isas.push_back(static_cast<ForceIsa>(k));
+  if (isas.empty()) GTEST_SKIP() << "no AVX-512 or AVX2 on this CPU or build";
   const ForceIsa before = force_isa();
   struct Case { const char* name; TangentialMode mode; bool mono; };
   for (const Case cs : {Case{"capped", TangentialMode::capped, false},
@@ -144,36 +149,39 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
                         Case{"capped, one radius", TangentialMode::capped, true}}) {
     Pile s(cs.mono, 17);
     const auto a = forces(s, ForceIsa::base, 0, cs.mode, cs.mono);
-    const auto b = forces(s, ForceIsa::avx512, 0, cs.mode, cs.mono);
-    // The whole pile fits the large ring; the small one (the least the kernel uses) holds a few
-    // of the lattice's layers, so the pairs reaching further down are staged from the arrays.
-    const auto c = forces(s, ForceIsa::avx512, s.n, cs.mode, cs.mono);
-    const auto d = forces(s, ForceIsa::avx512, 64, cs.mode, cs.mono);
-    // The same with the list's reach known: a block is then tested once, not every four pairs.
-    const auto e = forces(s, ForceIsa::avx512, s.n, cs.mode, cs.mono, true);
-    const auto f = forces(s, ForceIsa::avx512, 64, cs.mode, cs.mono, true);
-    ASSERT_EQ(a.size(), c.size());
-    std::size_t differ_b = 0, differ_c = 0, differ_d = 0, differ_e = 0, touching = 0;
-    for (std::size_t k = 0; k < a.size(); ++k) {
-      differ_b += a[k] != b[k];
-      differ_c += a[k] != c[k];
-      differ_d += a[k] != d[k];
-      differ_e += (a[k] != e[k]) + (a[k] != f[k]);
+    for (const ForceIsa isa : isas) {
+      const auto b = forces(s, isa, 0, cs.mode, cs.mono);
+      // The whole pile fits the large ring; the small one (the least the kernel uses) holds a few
+      // of the lattice's layers, so the pairs reaching further down are staged from the arrays.
+      const auto c = forces(s, isa, s.n, cs.mode, cs.mono);
+      const auto d = forces(s, isa, 64, cs.mode, cs.mono);
+      // The same with the list's reach known: a block is then tested once, not every four pairs.
+      const auto e = forces(s, isa, s.n, cs.mode, cs.mono, true);
+      const auto f = forces(s, isa, 64, cs.mode, cs.mono, true);
+      ASSERT_EQ(a.size(), c.size());
+      std::size_t differ_b = 0, differ_c = 0, differ_d = 0, differ_e = 0, touching = 0;
+      for (std::size_t k = 0; k < a.size(); ++k) {
+        differ_b += a[k] != b[k];
+        differ_c += a[k] != c[k];
+        differ_d += a[k] != d[k];
+        differ_e += (a[k] != e[k]) + (a[k] != f[k]);
+      }
+      // The pair results follow the 6 n grain sums, pair fx first.
+      const std::size_t np = static_cast<std::size_t>(s.np), off = 6 * static_cast<std::size_t>(s.n);
+      for (std::size_t k = 0; k < np; ++k) touching += a[off + k] != 0;
+      std::cout << "[forces] " << cs.name << ": " << np << " pairs, " << touching << " touching; base vs "
+                << force_isa_name(isa) << " staged pair by pair: " << differ_b
+                << ", from a large ring of packed rows: " << differ_c << ", a small one: " << differ_d
+                << ", both with the reach known: " << differ_e << " of " << a.size()
+                << " values differ (tolerance 0, bitwise)\n";
+      const std::string what = std::string(cs.name) + ", " + force_isa_name(isa);
+      EXPECT_GT(touching, np / 4) << what;
+      EXPECT_LT(touching, np) << what;
+      EXPECT_EQ(differ_b, 0u) << what;
+      EXPECT_EQ(differ_c, 0u) << what;
+      EXPECT_EQ(differ_d, 0u) << what;
+      EXPECT_EQ(differ_e, 0u) << what;
     }
-    // The pair results follow the 6 n grain sums, pair fx first.
-    const std::size_t np = static_cast<std::size_t>(s.np), off = 6 * static_cast<std::size_t>(s.n);
-    for (std::size_t k = 0; k < np; ++k) touching += a[off + k] != 0;
-    std::cout << "[forces] " << cs.name << ": " << np << " pairs, " << touching
-              << " touching; base vs avx512 staged pair by pair: "
-              << differ_b << ", from a large ring of packed rows: " << differ_c << ", a small one: "
-              << differ_d << ", both with the reach known: " << differ_e << " of " << a.size()
-              << " values differ (tolerance 0, bitwise)\n";
-    EXPECT_GT(touching, np / 4) << cs.name;
-    EXPECT_LT(touching, np) << cs.name;
-    EXPECT_EQ(differ_b, 0u) << cs.name;
-    EXPECT_EQ(differ_c, 0u) << cs.name;
-    EXPECT_EQ(differ_d, 0u) << cs.name;
-    EXPECT_EQ(differ_e, 0u) << cs.name;
   }
   set_force_isa(before);
 }

@@ -45,7 +45,7 @@ int main(int argc, char** argv) {
   std::sort(cmds.begin(), cmds.end(), [](auto& a, auto& b) { return a.order < b.order; });
   std::string isa = "auto";
   app.add_option("--isa", isa,
-                 "contact-force instruction set: auto (the best this CPU has), base or avx512; every one gives "
+                 "contact-force instruction set: auto (the best this CPU has), base, avx2 or avx512; every one gives "
                  "the same numbers")
       ->envname("TAPDEM_ISA")
       ->capture_default_str();

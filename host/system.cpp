@@ -507,7 +507,19 @@ PairView System::pairview() {
     v.pack_rows = pack_rows_;
     v.pack_reach = pack_reach_;
   }
+#if !TAPDEM_OFFLOAD
+  // Zeroed per call: a small system runs on one thread and leaves the other entries alone.
+  contacts_.assign(static_cast<std::size_t>(std::max(1, omp_get_max_threads())), 0);
+  v.contacts = contacts_.data();
+#endif
   return v;
+}
+
+std::int64_t System::contact_count() const {
+  if (TAPDEM_OFFLOAD || contacts_.empty()) return -1;
+  std::int64_t sum = 0;
+  for (const index_t c : contacts_) sum += c;
+  return sum;
 }
 
 // Sizes the pair scratch for the current list's stride and numbers its pairs. A symmetric list

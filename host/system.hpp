@@ -107,6 +107,9 @@ class System {
   std::size_t buffer_bytes() const;
   // Pairs in the compact list (neighbors within the skin, each counted once).
   index_t pair_count() const { return npairs_; }
+  // Pairs in contact at the last force evaluation (twice this over N is the mean coordination
+  // number); -1 where the build does not count them (offload).
+  std::int64_t contact_count() const;
   index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
@@ -232,6 +235,7 @@ class System {
   std::vector<real> pair_xi_x_, pair_xi_y_, pair_xi_z_;
   std::vector<real> pack_;  // PairView::pack (with 64 bytes of slack for its alignment)
   index_t pack_rows_ = 0, pack_reach_ = -1;
+  std::vector<index_t> contacts_;  // PairView::contacts, one per host thread
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
   std::vector<real> scratch_real_;
   std::vector<index_t> scratch_index_;

@@ -356,6 +356,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       }
     }
 #endif
+    // This thread's pairs in contact (PairView::contacts).
+    [[maybe_unused]] index_t touching = 0;
     {
       // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results
       // (and a broken contact forgets its tangential spring): the scalar build skips its law, the
@@ -467,10 +469,15 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           }
           for (; kr < ke; ++kr) stage_scalar(kr);
         }
+        // The block's pairs in contact, counted in 32-bit lanes: the smallest type in the loop
+        // sets GCC's vectorisation factor, so each double of the law takes two vectors and two
+        // independent chains of its square roots and divisions are in flight at once (the law is
+        // bound by their latency: 1.07x with AVX2, docs/performance.md).
+        [[maybe_unused]] index_t block_touching = 0;
 #if TAPDEM_OFFLOAD
         TAPDEM_PARALLEL_FOR(on_device)
 #elif TAPDEM_FORCE_VECTOR
-#pragma omp simd
+#pragma omp simd reduction(+ : block_touching)
 #endif
         for (index_t k = kb; k < ke; ++k) {
           PairInput in;
@@ -504,6 +511,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               }
               continue;
             }
+#if !TAPDEM_OFFLOAD
+            ++block_touching;
+#endif
           }
           const real r = std::sqrt(r2);
           real inv_r, r_star, m_star;
@@ -546,9 +556,14 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             pcy[k] = on ? nz * c.ftx - nx * c.ftz : real(0);
             pcz[k] = on ? nx * c.fty - ny * c.ftx : real(0);
           }
+          if constexpr (kVector) block_touching += on ? 1 : 0;
         }
+        touching += block_touching;
       }
     }
+#if !TAPDEM_OFFLOAD
+    if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = touching;
+#endif
 #if !TAPDEM_OFFLOAD
 #pragma omp barrier
 #endif

@@ -58,6 +58,9 @@ struct PairView {
   real *pack = nullptr;
   index_t pack_rows = 0;
   index_t pack_reach = -1;  // the largest |first - second| of the list (-1: not known)
+  // [threads] host only: each host thread writes how many of its pairs were in contact in this
+  // call (entries of threads that did not run are left alone); nullptr: not reported.
+  index_t* contacts = nullptr;
 };
 
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.

@@ -72,6 +72,17 @@ TEST(CliBench, JsonHasEveryFieldWithSaneValues) {
   // once (the 300-grain ci pile has 2.9; the 10,000-grain paper pile 3.6).
   EXPECT_GE(j["pairs_per_grain"].number(), 1.5);
   EXPECT_LE(j["pairs_per_grain"].number(), 6);
+  // Pairs in contact, never more than are listed. Twice this is the mean grain-grain coordination
+  // number: about 4 (the isostatic value d + 1 of frictional spheres) in a large settled pile (4.3
+  // in the 10,000-grain paper pile), less in this 300-grain one (3.6), where many contacts are
+  // with the walls, which it does not count; 7 would be a nearly frictionless crystal.
+  if (j.has("contacts_per_grain")) {
+    std::printf("contacts_per_grain = %.4f (pairs_per_grain %.4f)\n", j["contacts_per_grain"].number(),
+                j["pairs_per_grain"].number());
+    EXPECT_LE(j["contacts_per_grain"].number(), j["pairs_per_grain"].number());
+    EXPECT_GE(2 * j["contacts_per_grain"].number(), 3);
+    EXPECT_LE(2 * j["contacts_per_grain"].number(), 7);
+  }
   EXPECT_GT(j["memory_bytes_per_grain"].number(), 100);
   EXPECT_LT(j["memory_bytes_per_grain"].number(), 1e5);
   EXPECT_FALSE(j["memory_method"].str().empty());

@@ -86,8 +86,9 @@ struct Pile {
 
 // One force call; returns f and t per grain, then each pair's results and new history.
 // ring_rows: rows of pack per thread (0: none); with_reach: tell the kernel the list's reach.
+// contacts: where to put the pairs the kernel counted in contact (summed over its threads).
 std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMode mode, bool mono,
-                         bool with_reach = false) {
+                         bool with_reach = false, index_t* contacts = nullptr) {
   index_t reach = 0;
   for (index_t k = 0; k < s.np; ++k) reach = std::max(reach, std::abs(s.first[k] - s.second[k]));
   EXPECT_TRUE(set_force_isa(isa));
@@ -126,9 +127,14 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
   prm.dt = 1e-7;
   prm.mono_radius = 0.5e-3;
   prm.mono_mass = 1 / s.im[0];
-  contact_forces(feat, p, s.nl.view(),
-                 s.view(res, rows > 0 ? ring : nullptr, rows, with_reach ? reach : -1), w, box, prm,
-                 nullptr, nullptr, false);
+  PairView pv = s.view(res, rows > 0 ? ring : nullptr, rows, with_reach ? reach : -1);
+  std::vector<index_t> counted(static_cast<std::size_t>(omp_get_max_threads()), 0);
+  pv.contacts = counted.data();
+  contact_forces(feat, p, s.nl.view(), pv, w, box, prm, nullptr, nullptr, false);
+  if (contacts != nullptr) {
+    *contacts = 0;
+    for (const index_t c : counted) *contacts += c;
+  }
   std::vector<real> out;
   for (auto& v : f) out.insert(out.end(), v.begin(), v.end());
   for (auto& v : res) out.insert(out.end(), v.begin(), v.begin() + s.np);
@@ -148,9 +154,11 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
                         Case{"frictionless", TangentialMode::none, false},
                         Case{"capped, one radius", TangentialMode::capped, true}}) {
     Pile s(cs.mono, 17);
-    const auto a = forces(s, ForceIsa::base, 0, cs.mode, cs.mono);
+    index_t counted_base = -1;
+    const auto a = forces(s, ForceIsa::base, 0, cs.mode, cs.mono, false, &counted_base);
     for (const ForceIsa isa : isas) {
-      const auto b = forces(s, isa, 0, cs.mode, cs.mono);
+      index_t counted = -1;
+      const auto b = forces(s, isa, 0, cs.mode, cs.mono, false, &counted);
       // The whole pile fits the large ring; the small one (the least the kernel uses) holds a few
       // of the lattice's layers, so the pairs reaching further down are staged from the arrays.
       const auto c = forces(s, isa, s.n, cs.mode, cs.mono);
@@ -181,6 +189,11 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
       EXPECT_EQ(differ_c, 0u) << what;
       EXPECT_EQ(differ_d, 0u) << what;
       EXPECT_EQ(differ_e, 0u) << what;
+      // Every touching pair has a nonzero force here, so the kernel's count is the touching one.
+      std::cout << "[forces] pairs counted in contact: base " << counted_base << ", " << force_isa_name(isa)
+                << " " << counted << ", with a nonzero force " << touching << "\n";
+      EXPECT_EQ(static_cast<std::size_t>(counted_base), touching) << what;
+      EXPECT_EQ(counted, counted_base) << what;
     }
   }
   set_force_isa(before);

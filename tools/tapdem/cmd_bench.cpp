@@ -470,6 +470,8 @@ int bench(const Options& o) {
     steady.rebuilds = sys->stats().rebuilds - r0;
   }
   const double pairs_per_grain = static_cast<double>(sys->pair_count()) / static_cast<double>(n);
+  // Pairs in contact at the last timed step, per grain (half the mean coordination number).
+  const std::int64_t contacts = sys->contact_count();
   const double rss1 = rss_bytes();
 
   Segment tap;
@@ -522,6 +524,8 @@ int bench(const Options& o) {
     j += ", \"particle_steps_per_s\": " + json_number(steady.rate(n));
     j += ", \"rebuild_fraction\": " + json_number(steady.rebuild_fraction());
     j += ", \"pairs_per_grain\": " + json_number(pairs_per_grain);
+    if (contacts >= 0)
+      j += ", \"contacts_per_grain\": " + json_number(static_cast<double>(contacts) / static_cast<double>(n));
     j += ", \"dt\": " + json_number(sys->dt());
     j += ", \"dt_lowered_for_amplitude\": " + std::string(dt_lowered ? "true" : "false");
     j += ", \"pour_dt\": " + json_number(pour_dt);

@@ -357,7 +357,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     }
 #endif
     // This thread's pairs in contact (PairView::contacts).
-    [[maybe_unused]] index_t touching = 0;
+    [[maybe_unused]] std::int64_t touching = 0;
     {
       // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results
       // (and a broken contact forgets its tangential spring): the scalar build skips its law, the
@@ -469,11 +469,17 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           }
           for (; kr < ke; ++kr) stage_scalar(kr);
         }
-        // The block's pairs in contact, counted in 32-bit lanes: the smallest type in the loop
-        // sets GCC's vectorisation factor, so each double of the law takes two vectors and two
-        // independent chains of its square roots and divisions are in flight at once (the law is
-        // bound by their latency: 1.07x with AVX2, docs/performance.md).
+        // The block's pairs in contact. With AVX2 they are counted in 32-bit lanes: the smallest
+        // type in the loop sets GCC's vectorisation factor, so each double of the law takes two
+        // vectors and two independent chains of its square roots and divisions are in flight at
+        // once (the law is bound by their latency: 1.07x, docs/performance.md). The AVX-512
+        // instance counts in 64-bit lanes and keeps one vector per double, the loop measured on
+        // that CPU; two per double there is not measured yet.
+#if defined(__AVX512F__)
+        [[maybe_unused]] std::int64_t block_touching = 0;
+#else
         [[maybe_unused]] index_t block_touching = 0;
+#endif
 #if TAPDEM_OFFLOAD
         TAPDEM_PARALLEL_FOR(on_device)
 #elif TAPDEM_FORCE_VECTOR
@@ -562,7 +568,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       }
     }
 #if !TAPDEM_OFFLOAD
-    if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = touching;
+    if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = static_cast<index_t>(touching);
 #endif
 #if !TAPDEM_OFFLOAD
 #pragma omp barrier

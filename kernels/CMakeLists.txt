@@ -8,40 +8,40 @@ set_source_files_properties(forces.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=
 target_compile_options(tapdem_kernels PRIVATE ${TAPDEM_KERNEL_FLAGS} -Wall -Wextra)
 target_link_options(tapdem_kernels INTERFACE ${TAPDEM_KERNEL_LINK})
 
-# The same force loop vectorised for AVX-512 (x86-64-v4), chosen at run time where the CPU has it.
-# Gathers are enabled explicitly: GCC's generic tuning emulates them with scalar loads, which made
-# the loop no faster than the scalar one here (docs/performance.md).
-include(CheckCXXCompilerFlag)
-check_cxx_compiler_flag("-march=x86-64-v4 -mtune-ctrl=use_gather" TAPDEM_CXX_HAS_V4)
-if(NOT TAPDEM_OFFLOAD AND TAPDEM_CXX_HAS_V4 AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
-  add_library(tapdem_forces_avx512 OBJECT forces.cpp)
-  target_link_libraries(tapdem_forces_avx512 PRIVATE OpenMP::OpenMP_CXX)
-  target_include_directories(tapdem_forces_avx512 PRIVATE ${PROJECT_SOURCE_DIR})
-  target_compile_definitions(tapdem_forces_avx512 PRIVATE ${TAPDEM_OFFLOAD_DEFINE}
+# forces.cpp once more as the vector instance `force_<isa>` (TAPDEM_FORCE_VECTOR), built with the
+# given instruction-set flags and picked at run time where the CPU has them (forces_dispatch.cpp).
+function(tapdem_force_instance isa define)
+  add_library(tapdem_forces_${isa} OBJECT forces.cpp)
+  target_link_libraries(tapdem_forces_${isa} PRIVATE OpenMP::OpenMP_CXX)
+  target_include_directories(tapdem_forces_${isa} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(tapdem_forces_${isa} PRIVATE ${TAPDEM_OFFLOAD_DEFINE}
     TAPDEM_REAL_TYPE=${TAPDEM_REAL} TAPDEM_ACCUM_TYPE=${TAPDEM_ACCUM_RESOLVED}
-    TAPDEM_FORCE_NS=force_avx512 TAPDEM_FORCE_VECTOR=1)
-  target_compile_options(tapdem_forces_avx512 PRIVATE ${TAPDEM_KERNEL_FLAGS} -march=x86-64-v4
-    -mtune-ctrl=use_gather -Wall -Wextra)
-  target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_avx512>)
-  target_compile_definitions(tapdem_kernels PRIVATE TAPDEM_HAVE_FORCE_AVX512=1)
+    TAPDEM_FORCE_NS=force_${isa} TAPDEM_FORCE_VECTOR=1)
+  target_compile_options(tapdem_forces_${isa} PRIVATE ${TAPDEM_KERNEL_FLAGS} ${ARGN} -Wall -Wextra)
+  target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_${isa}>)
+  target_compile_definitions(tapdem_kernels PRIVATE ${define}=1)
+endfunction()
+
+include(CheckCXXCompilerFlag)
+set(TAPDEM_X86_HOST OFF)
+if(NOT TAPDEM_OFFLOAD AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+  set(TAPDEM_X86_HOST ON)
 endif()
 
-# The same vector loop for AVX2 (x86-64-v3: 4 doubles or 8 floats a vector), for the x86-64 CPUs
-# without AVX-512. Its pairs are staged and read contiguously, so it needs no gathers (AVX2's made
-# the gathering loop slower than the scalar one, docs/performance.md); FMA is off with the rest.
-# Without AVX-512's masks GCC 12 if-converts the law's selects only when it may compute both sides
-# of a division or square root (-fno-trapping-math: no FP traps, the IEEE results are unchanged)
-# and does not first sink the frictionless law's loads under the in-contact test (-fno-tree-sink).
+# AVX-512 (x86-64-v4). Gathers are enabled explicitly: GCC's generic tuning emulates them with
+# scalar loads, which made the loop no faster than the scalar one here (docs/performance.md).
+check_cxx_compiler_flag("-march=x86-64-v4 -mtune-ctrl=use_gather" TAPDEM_CXX_HAS_V4)
+if(TAPDEM_X86_HOST AND TAPDEM_CXX_HAS_V4)
+  tapdem_force_instance(avx512 TAPDEM_HAVE_FORCE_AVX512 -march=x86-64-v4 -mtune-ctrl=use_gather)
+endif()
+
+# AVX2 (x86-64-v3: 4 doubles or 8 floats a vector), for the x86-64 CPUs without AVX-512. Its pairs
+# are staged and read contiguously, so it needs no gathers (AVX2's made the gathering loop slower
+# than the scalar one, docs/performance.md); FMA is off with the rest. Without AVX-512's masks
+# GCC 12 if-converts the law's selects only when it may compute both sides of a division or
+# square root (-fno-trapping-math: no FP traps, the IEEE results are unchanged) and does not first
+# sink the frictionless law's loads under the in-contact test (-fno-tree-sink).
 check_cxx_compiler_flag("-march=x86-64-v3" TAPDEM_CXX_HAS_V3)
-if(NOT TAPDEM_OFFLOAD AND TAPDEM_CXX_HAS_V3 AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
-  add_library(tapdem_forces_avx2 OBJECT forces.cpp)
-  target_link_libraries(tapdem_forces_avx2 PRIVATE OpenMP::OpenMP_CXX)
-  target_include_directories(tapdem_forces_avx2 PRIVATE ${PROJECT_SOURCE_DIR})
-  target_compile_definitions(tapdem_forces_avx2 PRIVATE ${TAPDEM_OFFLOAD_DEFINE}
-    TAPDEM_REAL_TYPE=${TAPDEM_REAL} TAPDEM_ACCUM_TYPE=${TAPDEM_ACCUM_RESOLVED}
-    TAPDEM_FORCE_NS=force_avx2 TAPDEM_FORCE_VECTOR=1)
-  target_compile_options(tapdem_forces_avx2 PRIVATE ${TAPDEM_KERNEL_FLAGS} -march=x86-64-v3
-    -fno-trapping-math -fno-tree-sink -Wall -Wextra)
-  target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_avx2>)
-  target_compile_definitions(tapdem_kernels PRIVATE TAPDEM_HAVE_FORCE_AVX2=1)
+if(TAPDEM_X86_HOST AND TAPDEM_CXX_HAS_V3)
+  tapdem_force_instance(avx2 TAPDEM_HAVE_FORCE_AVX2 -march=x86-64-v3 -fno-trapping-math -fno-tree-sink)
 endif()

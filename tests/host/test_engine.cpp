@@ -10,6 +10,7 @@
 #include "host/pour.hpp"
 #include "host/system.hpp"
 #include "kernels/forces.hpp"
+#include "kernels/kernel_support.hpp"
 
 namespace tapdem {
 namespace {
@@ -203,16 +204,6 @@ std::vector<double> run_pile_isa(ForceIsa isa, double mu, bool liggghts) {
   s.run(3000);
   set_force_isa(before);
   return state_by_id(s);
-}
-
-// The vector instances this build and CPU have.
-std::vector<ForceIsa> vector_isas() {
-  std::vector<ForceIsa> v;
-  for (int k = 0; k < kNumForceIsas; ++k) {
-    const auto isa = static_cast<ForceIsa>(k);
-    if (force_isa_vector(isa) && force_isa_available(isa)) v.push_back(isa);
-  }
-  return v;
 }
 
 TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {

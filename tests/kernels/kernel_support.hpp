@@ -1,13 +1,24 @@
-// Test helpers for the kernel tests: a cloud of grains as SoA vectors and neighbor lists built
-// with the kernels themselves.
+// Test helpers for the kernel tests: a cloud of grains as SoA vectors, neighbor lists built with
+// the kernels themselves, and the force instances to compare.
 #pragma once
 
 #include <algorithm>
 #include <vector>
 
+#include "kernels/forces.hpp"
 #include "kernels/neighbor.hpp"
 
 namespace tapdem {
+
+// The vector force instances this build and CPU have (each is checked bit for bit against base).
+inline std::vector<ForceIsa> vector_isas() {
+  std::vector<ForceIsa> v;
+  for (int k = 0; k < kNumForceIsas; ++k) {
+    const auto isa = static_cast<ForceIsa>(k);
+    if (force_isa_vector(isa) && force_isa_available(isa)) v.push_back(isa);
+  }
+  return v;
+}
 
 struct Cloud {
   std::vector<real> x, y, z, r, x0, y0, z0;

@@ -142,10 +142,7 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
 }
 
 TEST(Forces, PackedRowsStageThePairsBitForBit) {
-  std::vector<ForceIsa> isas;
-  for (int k = 0; k < kNumForceIsas; ++k)
-    if (force_isa_vector(static_cast<ForceIsa>(k)) && force_isa_available(static_cast<ForceIsa>(k)))
-      isas.push_back(static_cast<ForceIsa>(k));
+  const auto isas = vector_isas();
   if (isas.empty()) GTEST_SKIP() << "no AVX-512 or AVX2 on this CPU or build";
   const ForceIsa before = force_isa();
   struct Case { const char* name; TangentialMode mode; bool mono; };

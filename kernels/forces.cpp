@@ -469,17 +469,12 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           }
           for (; kr < ke; ++kr) stage_scalar(kr);
         }
-        // The block's pairs in contact. With AVX2 they are counted in 32-bit lanes: the smallest
-        // type in the loop sets GCC's vectorisation factor, so each double of the law takes two
-        // vectors and two independent chains of its square roots and divisions are in flight at
-        // once (the law is bound by their latency: 1.07x, docs/performance.md). The AVX-512
-        // instance counts in 64-bit lanes and keeps one vector per double, the loop measured on
-        // that CPU; two per double there is not measured yet.
-#if defined(__AVX512F__)
-        [[maybe_unused]] std::int64_t block_touching = 0;
-#else
+        // The block's pairs in contact, counted in 32-bit lanes: the smallest type in the loop
+        // sets GCC's vectorisation factor, so each double of the law takes two vectors and two
+        // independent chains of its square roots and divisions are in flight at once (the law is
+        // bound by their latency: 1.07x with AVX2, 1.05x with AVX-512; 16-bit lanes, four vectors
+        // per double, gained no more, docs/performance.md).
         [[maybe_unused]] index_t block_touching = 0;
-#endif
 #if TAPDEM_OFFLOAD
         TAPDEM_PARALLEL_FOR(on_device)
 #elif TAPDEM_FORCE_VECTOR

@@ -8,17 +8,25 @@ set_source_files_properties(forces.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=
 target_compile_options(tapdem_kernels PRIVATE ${TAPDEM_KERNEL_FLAGS} -Wall -Wextra)
 target_link_options(tapdem_kernels INTERFACE ${TAPDEM_KERNEL_LINK})
 
-# forces.cpp once more as the vector instance `force_<isa>` (TAPDEM_FORCE_VECTOR), built with the
-# given instruction-set flags and picked at run time where the CPU has them (forces_dispatch.cpp).
-function(tapdem_force_instance isa define)
-  add_library(tapdem_forces_${isa} OBJECT forces.cpp)
-  target_link_libraries(tapdem_forces_${isa} PRIVATE OpenMP::OpenMP_CXX)
-  target_include_directories(tapdem_forces_${isa} PRIVATE ${PROJECT_SOURCE_DIR})
-  target_compile_definitions(tapdem_forces_${isa} PRIVATE ${TAPDEM_OFFLOAD_DEFINE}
+# forces.cpp twice more as the vector instance `force_<isa>` (TAPDEM_FORCE_VECTOR), built with the
+# given instruction-set flags and picked at run time where the CPU has them (forces_dispatch.cpp):
+# one object for the frictional laws, one for the frictionless law. GCC 12 sinks the frictionless
+# law's stage loads under the in-contact test and leaves its loop scalar unless -fno-tree-sink is
+# given, and that flag makes the frictional loops 3-5 % slower (docs/performance.md), so only the
+# frictionless object has it.
+function(tapdem_force_object name ns modes)
+  add_library(tapdem_forces_${name} OBJECT forces.cpp)
+  target_link_libraries(tapdem_forces_${name} PRIVATE OpenMP::OpenMP_CXX)
+  target_include_directories(tapdem_forces_${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(tapdem_forces_${name} PRIVATE ${TAPDEM_OFFLOAD_DEFINE}
     TAPDEM_REAL_TYPE=${TAPDEM_REAL} TAPDEM_ACCUM_TYPE=${TAPDEM_ACCUM_RESOLVED}
-    TAPDEM_FORCE_NS=force_${isa} TAPDEM_FORCE_VECTOR=1)
-  target_compile_options(tapdem_forces_${isa} PRIVATE ${TAPDEM_KERNEL_FLAGS} ${ARGN} -Wall -Wextra)
-  target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_${isa}>)
+    TAPDEM_FORCE_NS=${ns} TAPDEM_FORCE_VECTOR=1 TAPDEM_FORCE_MODES=${modes})
+  target_compile_options(tapdem_forces_${name} PRIVATE ${TAPDEM_KERNEL_FLAGS} ${ARGN} -Wall -Wextra)
+  target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_${name}>)
+endfunction()
+function(tapdem_force_instance isa define)
+  tapdem_force_object(${isa} force_${isa} 1 ${ARGN})
+  tapdem_force_object(${isa}_frictionless force_${isa} 2 ${ARGN} -fno-tree-sink)
   target_compile_definitions(tapdem_kernels PRIVATE ${define}=1)
 endfunction()
 
@@ -39,9 +47,8 @@ endif()
 # are staged and read contiguously, so it needs no gathers (AVX2's made the gathering loop slower
 # than the scalar one, docs/performance.md); FMA is off with the rest. Without AVX-512's masks
 # GCC 12 if-converts the law's selects only when it may compute both sides of a division or
-# square root (-fno-trapping-math: no FP traps, the IEEE results are unchanged) and does not first
-# sink the frictionless law's loads under the in-contact test (-fno-tree-sink).
+# square root (-fno-trapping-math: no FP traps, the IEEE results are unchanged).
 check_cxx_compiler_flag("-march=x86-64-v3" TAPDEM_CXX_HAS_V3)
 if(TAPDEM_X86_HOST AND TAPDEM_CXX_HAS_V3)
-  tapdem_force_instance(avx2 TAPDEM_HAVE_FORCE_AVX2 -march=x86-64-v3 -fno-trapping-math -fno-tree-sink)
+  tapdem_force_instance(avx2 TAPDEM_HAVE_FORCE_AVX2 -march=x86-64-v3 -fno-trapping-math)
 endif()

@@ -18,6 +18,11 @@
 #ifndef TAPDEM_FORCE_VECTOR
 #define TAPDEM_FORCE_VECTOR 0
 #endif
+// Which laws this object holds: 0 all, 1 the frictional ones (the frictionless one comes from the
+// object built with 2, which has flags of its own: kernels/CMakeLists.txt).
+#ifndef TAPDEM_FORCE_MODES
+#define TAPDEM_FORCE_MODES 0
+#endif
 
 namespace tapdem::TAPDEM_FORCE_NS {
 
@@ -777,17 +782,29 @@ void pick_poly(const Features& f, const ParticleView& p, const NeighborView& nl,
 
 }  // namespace
 
+#if TAPDEM_FORCE_MODES == 2
+void contact_forces_frictionless(const Features& f, const ParticleView& p, const NeighborView& nl,
+                                 const PairView& pv, const WallHistoryView& wh, const ContainerState& box,
+                                 const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool on_device) {
+  pick_poly<TangentialMode::none>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
+}
+#else
 void contact_forces(const Features& f, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, const SecondHalf* kick, bool on_device) {
   switch (f.tangential) {
     case TangentialMode::none:
+#if TAPDEM_FORCE_MODES == 1
+      return contact_forces_frictionless(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
+#else
       return pick_poly<TangentialMode::none>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
+#endif
     case TangentialMode::capped:
       return pick_poly<TangentialMode::capped>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
     case TangentialMode::liggghts:
       return pick_poly<TangentialMode::liggghts>(f, p, nl, pv, wh, box, prm, fwall_z, kick, on_device);
   }
 }
+#endif
 
 }  // namespace tapdem::TAPDEM_FORCE_NS

@@ -76,15 +76,23 @@ void contact_forces(const Features& feat, const ParticleView& p, const NeighborV
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, const SecondHalf* kick, bool on_device);
 }
+// A vector instance is two objects: contact_forces (the frictional laws, and the frictionless one
+// through contact_forces_frictionless) and contact_forces_frictionless, built with other flags.
 namespace force_avx512 {
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, const SecondHalf* kick, bool on_device);
+void contact_forces_frictionless(const Features& feat, const ParticleView& p, const NeighborView& nl,
+                                 const PairView& pv, const WallHistoryView& wh, const ContainerState& box,
+                                 const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool on_device);
 }
 namespace force_avx2 {
 void contact_forces(const Features& feat, const ParticleView& p, const NeighborView& nl,
                     const PairView& pv, const WallHistoryView& wh, const ContainerState& box, const ForceParams& prm,
                     real* fwall_z, const SecondHalf* kick, bool on_device);
+void contact_forces_frictionless(const Features& feat, const ParticleView& p, const NeighborView& nl,
+                                 const PairView& pv, const WallHistoryView& wh, const ContainerState& box,
+                                 const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool on_device);
 }
 
 }  // namespace tapdem

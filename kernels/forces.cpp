@@ -349,7 +349,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     // own; a pair whose partner the ring does not hold (another thread's grain, or one further
     // ahead than the ring reaches) is staged from the arrays.
     [[maybe_unused]] real* ring = nullptr;
-    [[maybe_unused]] index_t ring_mask = 0, built = g0;
+    [[maybe_unused]] index_t ring_mask = 0, built = g0, start = g0;
 #if TAPDEM_FORCE_VECTOR
     if (pv.pack != nullptr) {
       const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
@@ -358,6 +358,12 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       if (rows >= kStage) {
         ring = pv.pack + static_cast<std::size_t>(t) * rows * kPack;
         ring_mask = rows - 1;
+        // Partners lie on both sides of their owners, also across the ends of this thread's
+        // range, so the ring starts the list's reach before it and runs on past it (rows only
+        // copy grains that pass 1 reads anyway): ended at the range, it left the pairs within
+        // reach of a boundary to the scalar staging (1.00-1.03x, docs/performance.md).
+        const index_t behind = std::min(pv.pack_reach, rows / 2 - rows / 32);
+        if (behind > 0) start = built = std::max<index_t>(0, g0 - behind);
       }
     }
 #endif
@@ -407,7 +413,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             // read (half the ring is a multiple of 4 KiB). Neither hazard was measured apart: the
             // variants tried with them also tested every four pairs, which cost the gain.
             const index_t ahead = (ring_mask + 1) / 2 - (ring_mask + 1) / 32;
-            const index_t hi = std::min(g1, first[kb] + ahead);
+            const index_t hi = std::min(n, first[kb] + ahead);
             for (; built < hi; ++built) {
               real* o = ring + kPack * (built & ring_mask);
               const index_t i = built;
@@ -426,13 +432,14 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                 o[11] = real(0);
               }
             }
-            const index_t wlo = std::max(g0, built - ring_mask - 1);
+            const index_t wlo = std::max(start, built - ring_mask - 1);
             const Row flip = {1, 1, 1, -1};
             // Whether every pair of the block is inside, from the list's reach (no pair's grains
             // further apart in memory than that): one comparison per block, where a test per four
             // pairs cost the whole gain. Without a known reach every four pairs are tested.
-            const bool inside = pv.pack_reach >= 0 && first[ke - 1] + pv.pack_reach < built &&
-                                first[kb] - pv.pack_reach >= wlo;
+            const bool inside = pv.pack_reach >= 0 &&
+                                std::min(n - 1, first[ke - 1] + pv.pack_reach) < built &&
+                                std::max<index_t>(0, first[kb] - pv.pack_reach) >= wlo;
             // Four pairs from their rows: 4-wide differences, then a transpose into the stage.
             auto stage_rows = [&](index_t k4) {
               Row d[4], u[4];

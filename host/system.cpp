@@ -163,7 +163,9 @@ System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cf
     wx_[i] = static_cast<real>(opt(g.wx, i));
     wy_[i] = static_cast<real>(opt(g.wy, i));
     wz_[i] = static_cast<real>(opt(g.wz, i));
-    const double r = g.radius[i], m = sphere_mass(r, cfg.grain.density);
+    // Masses from the radius as stored, as a restore or a batch recomputes them: from the double
+    // radius a float build got masses a rounding apart, and batched piles left their solo paths.
+    const double r = static_cast<real>(g.radius[i]), m = sphere_mass(r, cfg.grain.density);
     radius_[i] = static_cast<real>(r);
     inv_mass_[i] = static_cast<real>(1.0 / m);
     inv_inertia_[i] = static_cast<real>(1.0 / (0.4 * m * r * r));

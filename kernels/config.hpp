@@ -39,10 +39,14 @@ inline bool g_host_parallel = true;
   TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device))
 #define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
   TAPDEM_PRAGMA_(omp target teams distribute parallel for if(target: on_device) reduction(max: var) map(tofrom: var))
+#define TAPDEM_PARALLEL_FOR_SIMD_MAX(on_device, var) TAPDEM_PARALLEL_FOR_MAX(on_device, var)
 #else
 #define TAPDEM_PARALLEL_FOR(on_device) \
   TAPDEM_PRAGMA_(omp parallel for schedule(static) if(::tapdem::g_host_parallel))
 #define TAPDEM_PARALLEL_FOR_MAX(on_device, var) \
   TAPDEM_PRAGMA_(omp parallel for schedule(static) reduction(max: var) if(::tapdem::g_host_parallel))
+// The same with the loop also vectorised (schedule(static) keeps the thread split of the others).
+#define TAPDEM_PARALLEL_FOR_SIMD_MAX(on_device, var) \
+  TAPDEM_PRAGMA_(omp parallel for simd schedule(static) reduction(max: var) if(::tapdem::g_host_parallel))
 
 #endif

@@ -5,7 +5,13 @@
 
 namespace tapdem {
 
-real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device) {
+namespace {
+
+// One loop per rotation setting, with no branch inside, so that the host loop vectorises (its
+// largest-displacement reduction as well); every grain's arithmetic is the same as before, so the
+// results are bit for bit those of the scalar loop.
+template <bool Rot>
+real first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device) {
   (void)on_device;
   const index_t n = p.n;
   real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
@@ -13,10 +19,9 @@ real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
   const real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
   const real *im = p.inv_mass, *ii = p.inv_inertia;
   const real dt = prm.dt, h = real(0.5) * prm.dt, gx = prm.gx, gy = prm.gy, gz = prm.gz;
-  const bool rot = prm.rotation;
   const real *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
   real most = 0;
-  TAPDEM_PARALLEL_FOR_MAX(on_device, most)
+  TAPDEM_PARALLEL_FOR_SIMD_MAX(on_device, most)
   for (index_t i = 0; i < n; ++i) {
     const accum a = h * im[i];
     const accum ux = accum(vx[i]) + a * fx[i] + h * gx;
@@ -32,8 +37,9 @@ real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
     y[i] = yn;
     z[i] = zn;
     const real dx = xn - x0[i], dy = yn - y0[i], dz = zn - z0[i];
-    most = std::max(most, dx * dx + dy * dy + dz * dz);
-    if (rot) {
+    const real d2 = dx * dx + dy * dy + dz * dz;
+    most = most < d2 ? d2 : most;
+    if constexpr (Rot) {
       const real b = h * ii[i];
       wx[i] += b * tx[i];
       wy[i] += b * ty[i];
@@ -41,6 +47,12 @@ real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
     }
   }
   return most;
+}
+
+}  // namespace
+
+real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device) {
+  return prm.rotation ? first_half<true>(p, prm, on_device) : first_half<false>(p, prm, on_device);
 }
 
 }  // namespace tapdem

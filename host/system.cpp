@@ -163,16 +163,12 @@ System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cf
     wx_[i] = static_cast<real>(opt(g.wx, i));
     wy_[i] = static_cast<real>(opt(g.wy, i));
     wz_[i] = static_cast<real>(opt(g.wz, i));
-    // Masses from the radius as stored, as a restore or a batch recomputes them: from the double
-    // radius a float build got masses a rounding apart, and batched piles left their solo paths.
-    const double r = static_cast<real>(g.radius[i]), m = sphere_mass(r, cfg.grain.density);
-    radius_[i] = static_cast<real>(r);
-    inv_mass_[i] = static_cast<real>(1.0 / m);
-    inv_inertia_[i] = static_cast<real>(1.0 / (0.4 * m * r * r));
+    radius_[i] = static_cast<real>(g.radius[i]);
     id_[i] = g.id.empty() ? i : g.id[i];
     pile_[i] = i / (n_ / piles_);
     label_[i] = -1;
   }
+  derive_masses();
   on_device_ = false;
 #if TAPDEM_OFFLOAD
   on_device_ = cfg.use_device && omp_get_num_devices() > 0;
@@ -421,6 +417,17 @@ std::unique_ptr<System> System::extract(int pile) {
   s->push_to_device();
   s->update_container();
   return s;
+}
+
+void System::derive_masses() {
+  // From the radius as stored, so that a pour, a restore and a batch of the same grains get the
+  // same masses: from the double radius a float build's masses came out a rounding apart, and
+  // batched piles left their solo paths at the first step. One material for all grains.
+  for (index_t i = 0; i < n_; ++i) {
+    const double r = radius_[i], m = sphere_mass(r, cfg_.grain.density);
+    inv_mass_[i] = static_cast<real>(1.0 / m);
+    inv_inertia_[i] = static_cast<real>(1.0 / (0.4 * m * r * r));
+  }
 }
 
 void System::copy_grain_state(index_t i, const System& src, index_t delta) {
@@ -989,12 +996,7 @@ void System::restore(const Snapshot& s) {
   stats_.rebuilds = ctr[2];
   stats_.reorders = ctr[3];
   stats_.overflows = ctr[4];
-  // Masses follow the radii: the grains are of the scene's one material.
-  for (index_t i = 0; i < n_; ++i) {
-    const double r = radius_[i], m = sphere_mass(r, cfg_.grain.density);
-    inv_mass_[i] = static_cast<real>(1.0 / m);
-    inv_inertia_[i] = static_cast<real>(1.0 / (0.4 * m * r * r));
-  }
+  derive_masses();
   n_labels_ = static_cast<int>(ctr[6]);
   label_partial_.assign(
       static_cast<std::size_t>(reduce_partials(n_, piles_)) * n_labels_ * kNumEnergyFields, 0);

@@ -183,6 +183,7 @@ class System {
   void map_to_device();
   void unmap_from_device();
   void push_to_device();
+  void derive_masses();  // inverse masses and moments of inertia from radius_
   void copy_grain_state(index_t i, const System& src, index_t id_delta);
   void rebuild();
   void reorder();

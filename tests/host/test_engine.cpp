@@ -138,6 +138,26 @@ TEST(Engine, ElasticFrictionlessEnergyConservedOver1e5Steps) {
   EXPECT_LT(worst / kt0, 1e-3);
 }
 
+// A grain's mass must not depend on how its System was made: from a pour's double radii, or as a
+// pile of a batch (or a restore) that only has the radii as stored. 0.51 mm is not a float, so in
+// a float or mixed build the two paths gave masses a rounding apart.
+TEST(Engine, MassesFollowTheStoredRadiusInEveryPath) {
+  EngineConfig c = paper_config();
+  GrainSet gs;
+  gs.x = {-2e-3, 2e-3}; gs.y = {0, 0}; gs.z = {2e-3, 2e-3}; gs.radius = {0.5e-3, 0.51e-3};
+  System a(c, gs), b(c, gs);
+  const auto batch = System::batch({&a, &b});
+  for (index_t i = 0; i < batch->size(); ++i) {
+    const index_t id = batch->id()[static_cast<std::size_t>(i)], per = batch->pile_size();
+    const System& solo = id < per ? a : b;
+    const auto j = static_cast<std::size_t>(solo.index_of_id()[static_cast<std::size_t>(id % per)]);
+    const double r = batch->radius()[static_cast<std::size_t>(i)], m = sphere_mass(r, c.grain.density);
+    EXPECT_EQ(batch->inv_mass()[static_cast<std::size_t>(i)], solo.inv_mass()[j]) << "grain id " << id;
+    EXPECT_EQ(batch->inv_inertia()[static_cast<std::size_t>(i)], solo.inv_inertia()[j]) << "grain id " << id;
+    EXPECT_EQ(solo.inv_mass()[j], static_cast<real>(1.0 / m)) << "grain id " << id;
+  }
+}
+
 TEST(Engine, MomentumOfIsolatedGroupConservedToRoundOff) {
   EngineConfig c = paper_config(0.5, 0.5);
   c.gravity = 0;

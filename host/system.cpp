@@ -321,6 +321,7 @@ std::size_t System::buffer_bytes() const {
                         &scratch_index_, &pair_lower_, &pair_offset_, &pair_index_, &pair_first_,
                         &pair_second_, &pair_slot_})
     add(*v);
+  add(hot_);
   for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
                         &reduce_partial_, &label_partial_})
     add(*v);
@@ -558,6 +559,7 @@ void System::link_pair_scratch() {
     const int threads = std::max(1, omp_get_max_threads());
     pack_rows_ = pack ? kPackRowsPerThread * threads : 0;
     pack_.assign(pack ? pack_reals(threads) : 0, 0);
+    hot_.assign(pack ? static_cast<std::size_t>(n_) : 0, 0);
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);
@@ -750,17 +752,27 @@ bool System::tap_finished() const {
   return true;
 }
 
+// The pair view of a force call. When under a fifth of the last call's pairs touched (a pile in
+// flight), it lends the kernel the grain marks that let it skip the pair sums of idle grains
+// (PairView::hot); the forces are the same to the bit either way.
+PairView System::force_pairview() {
+  const std::int64_t touching = contact_count();  // the last call's, before pairview() resets it
+  PairView v = pairview();
+  if (!hot_.empty() && touching >= 0 && touching * 5 < static_cast<std::int64_t>(npairs_)) v.hot = hot_.data();
+  return v;
+}
+
 void System::compute_forces() {
   enter();
-  contact_forces(feat_, pview(), nview(cur_), pairview(), wview(), box_, fprm_, fwall_z_.data(), nullptr,
-                 on_device_);
+  contact_forces(feat_, pview(), nview(cur_), force_pairview(), wview(), box_, fprm_, fwall_z_.data(),
+                 nullptr, on_device_);
 }
 
 void System::forces_and_kick(const IntegrateParams& prm) {
   enter();
   SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}};
-  contact_forces(feat_, pview(), nview(cur_), pairview(), wview(), box_, fprm_, fwall_z_.data(), &kick,
-                 on_device_);
+  contact_forces(feat_, pview(), nview(cur_), force_pairview(), wview(), box_, fprm_, fwall_z_.data(),
+                 &kick, on_device_);
 }
 
 void System::step() {

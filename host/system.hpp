@@ -193,6 +193,7 @@ class System {
   NeighborView nview(int which);
   WallHistoryView wview();
   PairView pairview();
+  PairView force_pairview();  // pairview() plus the grain marks of a sparse step
   void link_pair_scratch();
   void flush_pair_history();
   TallyView tview();
@@ -237,6 +238,7 @@ class System {
   std::vector<real> pack_;  // PairView::pack (with 64 bytes of slack for its alignment)
   index_t pack_rows_ = 0, pack_reach_ = -1;
   std::vector<index_t> contacts_;  // PairView::contacts, one per host thread
+  std::vector<unsigned char> hot_;  // PairView::hot (vector instances only)
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
   std::vector<real> scratch_real_;
   std::vector<index_t> scratch_index_;

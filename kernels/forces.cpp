@@ -296,6 +296,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const index_t np = pv.npairs;
   real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
   real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
+  [[maybe_unused]] unsigned char* hot = pv.hot;
   real* fwz = fwall_z;
   const PairParams gg = prm.grain, gw = prm.wall;
   const real dt = prm.dt;
@@ -572,6 +573,23 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           if constexpr (kVector) block_touching += on ? 1 : 0;
         }
         touching += block_touching;
+        if constexpr (kVector) {
+          // With few contacts (PairView::hot), both grains of every touching pair are marked, by
+          // the law's own test on the staged inputs, so that pass 2 skips the pair sums of the
+          // others: all their pairs' results are +0, which leaves a sum that starts at +0 as it
+          // is, bit for bit.
+          if (hot != nullptr && block_touching > 0) {
+            for (index_t k = kb; k < ke; ++k) {
+              const index_t l = k - kb;
+              const real rs = Poly ? st.rsum[l] : mono_r + mono_r;
+              if (st.dx[l] * st.dx[l] + st.dy[l] * st.dy[l] + st.dz[l] * st.dz[l] < rs * rs) {
+                // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
+                __atomic_store_n(hot + first[k], static_cast<unsigned char>(1), __ATOMIC_RELAXED);
+                __atomic_store_n(hot + second[k], static_cast<unsigned char>(1), __ATOMIC_RELAXED);
+              }
+            }
+          }
+        }
       }
     }
 #if !TAPDEM_OFFLOAD
@@ -594,15 +612,24 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         for (index_t ib = g0; ib < g1; ib += kStage) {
           const index_t ie = std::min<index_t>(ib + kStage, g1);
           GrainSums acc;
-          for (index_t i = ib; i < ie; ++i) {
-            const index_t l = i - ib;
-            const real ri = Poly ? rad[i] : mono_r;
-            accum s[6] = {0, 0, 0, 0, 0, 0};
-            slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
-                                 pcz, s);
-            for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
-            acc.fwall[l] = 0;
-          }
+          // Two loops, so that a step without marks pays nothing for them.
+          auto sum_pairs = [&](auto marked) {
+            for (index_t i = ib; i < ie; ++i) {
+              const index_t l = i - ib;
+              const real ri = Poly ? rad[i] : mono_r;
+              accum s[6] = {0, 0, 0, 0, 0, 0};
+              if (!decltype(marked)::value || hot[i] != 0)
+                slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx,
+                                     pcy, pcz, s);
+              if constexpr (decltype(marked)::value) hot[i] = 0;
+              for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
+              acc.fwall[l] = 0;
+            }
+          };
+          if (hot != nullptr)
+            sum_pairs(std::true_type{});
+          else
+            sum_pairs(std::false_type{});
           for (int w = 0; w < kNumWalls; ++w) {
             if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;
             WallStage ws;

@@ -58,6 +58,9 @@ struct PairView {
   real *pack = nullptr;
   index_t pack_rows = 0;
   index_t pack_reach = -1;  // the largest |first - second| of the list (-1: not known)
+  // [n] host only, all 0 between calls: given when few pairs touch (a pile in flight), the vector
+  // instances mark the grains in contact and skip the pair sums of the others; nullptr: no marks.
+  unsigned char* hot = nullptr;
   // [threads] host only: each host thread writes how many of its pairs were in contact in this
   // call (entries of threads that did not run are left alone); nullptr: not reported.
   index_t* contacts = nullptr;

@@ -245,6 +245,49 @@ TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
   }
 }
 
+// A vector instance skips the pair sums of the grains with no contact on steps where under a fifth
+// of the listed pairs touch (PairView::hot). A lattice dropped with gaps between its grains falls
+// through such steps and lands into dense ones; every vector instance must give the scalar loop's
+// bits on both, and the pile must have gone through both kinds.
+constexpr int kDropSteps = 20000;
+std::vector<double> run_drop_isa(ForceIsa isa, int& sparse_steps, int& dense_steps) {
+  const ForceIsa before = force_isa();
+  EXPECT_TRUE(set_force_isa(isa));
+  EngineConfig c = paper_config(0.5, 0.5);
+  c.liggghts_tangential = true;
+  c.container_radius = 0.005;
+  System s(c, lattice_column(bidisperse(400), c.container_radius, 0.0, 1.1e-3, 21));
+  sparse_steps = dense_steps = 0;
+  for (int k = 0; k < kDropSteps; ++k) {
+    s.step();
+    // The condition the next step's force call tests (System::force_pairview).
+    (s.contact_count() * 5 < s.pair_count() ? sparse_steps : dense_steps) += 1;
+  }
+  set_force_isa(before);
+  return state_by_id(s);
+}
+
+TEST(Engine, SparseStepsGiveTheScalarLoopsBits) {
+  const auto isas = vector_isas();
+  if (isas.empty()) GTEST_SKIP() << "no AVX-512 or AVX2 on this CPU or build";
+  int sparse = 0, dense = 0;
+  const auto a = run_drop_isa(ForceIsa::base, sparse, dense);
+  for (const ForceIsa isa : isas) {
+    int sv = 0, dv = 0;
+    const auto b = run_drop_isa(isa, sv, dv);
+    ASSERT_EQ(a.size(), b.size());
+    std::size_t differ = 0;
+    for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+    std::cout << "[engine] dropped lattice, base vs " << force_isa_name(isa) << ": " << sv
+              << " sparse and " << dv << " dense steps of " << kDropSteps << "; " << differ << " of " << a.size()
+              << " values differ (tolerance 0, bitwise)\n";
+    EXPECT_EQ(differ, 0u) << force_isa_name(isa);
+    EXPECT_EQ(sv, sparse);
+    EXPECT_GT(sv, 100) << "the drop never ran a sparse step: the test no longer covers the marks";
+    EXPECT_GT(dv, 100) << "the pile never landed: the test no longer covers dense steps";
+  }
+}
+
 // The instances that pile does not reach, where the vector instance has its own wall loop: one
 // radius, a lid the top grains start 5 um into (they touch it until gravity pulls them off, so its
 // histories are also cleared), the energy ledger (wall force and work), and a batch of two piles

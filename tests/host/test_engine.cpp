@@ -181,9 +181,12 @@ TEST(Engine, MomentumOfIsolatedGroupConservedToRoundOff) {
   const auto contacts = s.count_contacts();
   momentum(p1, sc);
   const double dp = std::sqrt((p1[0] - p0[0]) * (p1[0] - p0[0]) + (p1[1] - p0[1]) * (p1[1] - p0[1]) + (p1[2] - p0[2]) * (p1[2] - p0[2]));
+  // Pair forces are exactly antisymmetric, so only the velocities' round-off moves the momentum:
+  // about 4,500 ulps of double in 20,000 steps, and with float velocities 1e-5 (80 float ulps).
+  const double tol = sizeof(real) == 8 ? 1e-12 : 1e-5;
   std::cout << "[engine] isolated group, 20000 steps, " << contacts << " contacts now: |dP| / sum|p| = "
-            << dp / sc << " (tolerance 1e-12)\n";
-  EXPECT_LT(dp / sc, 1e-12);
+            << dp / sc << " (tolerance " << tol << ")\n";
+  EXPECT_LT(dp / sc, tol);
 }
 
 // A small frictional pile dropped from a lattice and tapped: the work-horse for determinism.

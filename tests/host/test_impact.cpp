@@ -7,6 +7,7 @@
 
 #include "host/errors.hpp"
 #include "host/impact.hpp"
+#include "kernels/config.hpp"
 
 namespace tapdem {
 namespace {
@@ -51,11 +52,14 @@ TEST(Impact, HertzForceOverlapCurve) {
       const double hertz = 4.0 / 3.0 * e_star * std::sqrt(r_star) * d * std::sqrt(d);
       worst = std::max(worst, std::fabs(r.normal_force[k] - hertz) / hertz);
     }
+    // The overlap is a difference of positions a thousand times larger than it: with float
+    // storage the recorded force and overlap disagree by 6-8e-4 (measured), hence 2e-3 there.
+    const double tol = sizeof(real) == 8 ? 1e-9 : 2e-3;
     std::cout << "[impact] " << target << " F(delta) vs 4/3 E* sqrt(R*) delta^1.5 over "
               << r.overlap.size() << " samples: max rel. deviation " << worst
-              << " (tolerance 1e-9)\n";
+              << " (tolerance " << tol << ")\n";
     EXPECT_GT(r.overlap.size(), 30u);
-    EXPECT_LT(worst, 1e-9);
+    EXPECT_LT(worst, tol);
   }
 }
 
@@ -89,12 +93,15 @@ TEST(Impact, PhysicsReferenceNumbers) {
   report("paper grain-grain 1 m/s delta_max", 1.3791e-05, g.max_overlap, 0.01);
 }
 
+// With float storage (the mixed and float builds) the most damped case, two spheres at e = 0.1,
+// rebounds 1.6 % fast (0.6 % slow in double): 2 % there; docs/accuracy.md's float rows use e = 0.5.
 TEST(Impact, RestitutionMatchesInput) {
   for (const char* target : {"wall", "sphere"})
     for (double e : {0.1, 0.5, 0.9}) {
       const ImpactResult r = run_impact(spec(target, 0.5, e));
+      const double tol = sizeof(real) == 4 && e < 0.2 ? 0.02 : 0.01;
       report(std::string(target) + " restitution e=" + std::to_string(e), e,
-             r.restitution_normal, 0.01);
+             r.restitution_normal, tol);
       EXPECT_LT(r.energy_after, r.energy_before);
     }
 }

@@ -64,9 +64,15 @@ TEST(TapEnergy, LayerKineticPlusPotentialChangeEqualsContactWork) {
     const double de = mech(e1) - mech(e0), dw = w1[l] - w0[l];
     // Over a whole tap the layer rises and falls back: its net change is small against the work
     // that flowed through it, so compare with the work the layer exchanged during flight.
+    // With float velocities and heights (mixed and float builds) a layer's mechanical energy is
+    // known to about 1e-10 J (1-2.3e-10 J measured over this tap), so 5e-10 J more there; a
+    // missing work term would be of the order of the work itself (1e-8 to 4e-7 J).
+    const bool single = sizeof(real) == 4;
+    const double rel = single ? 2e-3 : 1e-6, abs_j = single ? 5e-10 : 1e-15;
     std::cout << "[tap-energy] layer " << l << ": d(KE+PE) = " << de << " J, contact work = " << dw
-              << " J, difference " << std::fabs(de - dw) << " J (tolerance 1e-6 x |work| + 1e-15 J)\n";
-    EXPECT_NEAR(de, dw, 1e-6 * std::fabs(dw) + 1e-15);
+              << " J, difference " << std::fabs(de - dw) << " J (tolerance " << rel << " x |work| + "
+              << abs_j << " J)\n";
+    EXPECT_NEAR(de, dw, rel * std::fabs(dw) + abs_j);
   }
   std::cout << "[tap-energy] tap ran " << r.steps << " steps, settled: " << r.settled << "\n";
 }

@@ -752,13 +752,17 @@ bool System::tap_finished() const {
   return true;
 }
 
-// The pair view of a force call. When under a fifth of the last call's pairs touched (a pile in
-// flight), it lends the kernel the grain marks that let it skip the pair sums of idle grains
-// (PairView::hot); the forces are the same to the bit either way.
+bool System::sparse_forces() const {
+  const std::int64_t touching = contact_count();  // the last call's (-1: not counted)
+  return !hot_.empty() && touching >= 0 && touching * 5 < static_cast<std::int64_t>(npairs_);
+}
+
+// The pair view of a force call: on a sparse one it lends the kernel the grain marks that let it
+// skip the pair sums of idle grains (PairView::hot); the forces are the same to the bit either way.
 PairView System::force_pairview() {
-  const std::int64_t touching = contact_count();  // the last call's, before pairview() resets it
+  const bool sparse = sparse_forces();  // before pairview() resets the counts it reads
   PairView v = pairview();
-  if (!hot_.empty() && touching >= 0 && touching * 5 < static_cast<std::int64_t>(npairs_)) v.hot = hot_.data();
+  if (sparse) v.hot = hot_.data();
   return v;
 }
 

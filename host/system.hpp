@@ -110,6 +110,9 @@ class System {
   // Pairs in contact at the last force evaluation (twice this over N is the mean coordination
   // number); -1 where the build does not count them (offload).
   std::int64_t contact_count() const;
+  // Whether the next force call is a sparse one (under a fifth of the last call's listed pairs
+  // touched, as in a pile in flight): it then skips the pair sums of grains with no contact.
+  bool sparse_forces() const;
   index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }

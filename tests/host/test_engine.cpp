@@ -213,15 +213,25 @@ TEST(Engine, OneAndTwoThreadsGiveIdenticalTrajectories) {
   EXPECT_EQ(differ, 0u);
 }
 
+// The pile the instruction-set tests drop: 400 grains of two radii on a lattice with gaps, in a
+// 5 mm silo.
+EngineConfig isa_config(double mu, bool liggghts) {
+  EngineConfig c = paper_config(mu, 0.5);
+  c.liggghts_tangential = liggghts;
+  c.container_radius = 0.005;
+  return c;
+}
+GrainSet isa_lattice(const EngineConfig& c) {
+  return lattice_column(bidisperse(400), c.container_radius, 0.0, 1.1e-3, 21);
+}
+
 // The force loop's instruction-set instances (scalar with branches; AVX-512 and AVX2 with selects)
 // over a dropped and tapped pile with each tangential law: a vector one must not change a single bit.
 std::vector<double> run_pile_isa(ForceIsa isa, double mu, bool liggghts) {
   const ForceIsa before = force_isa();
   EXPECT_TRUE(set_force_isa(isa));
-  EngineConfig c = paper_config(mu, 0.5);
-  c.liggghts_tangential = liggghts;
-  c.container_radius = 0.005;
-  System s(c, lattice_column(bidisperse(400), c.container_radius, 0.0, 1.1e-3, 21));
+  const EngineConfig c = isa_config(mu, liggghts);
+  System s(c, isa_lattice(c));
   s.run(3000);
   s.start_tap(0.001, kOmega);
   s.run(3000);
@@ -251,20 +261,18 @@ TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
 // A vector instance skips the pair sums of the grains with no contact on steps where under a fifth
 // of the listed pairs touch (PairView::hot). A lattice dropped with gaps between its grains falls
 // through such steps and lands into dense ones; every vector instance must give the scalar loop's
-// bits on both, and the pile must have gone through both kinds.
+// bits on both, and the pile must have gone through both kinds (the scalar loop is lent the marks
+// too and leaves them alone).
 constexpr int kDropSteps = 20000;
 std::vector<double> run_drop_isa(ForceIsa isa, int& sparse_steps, int& dense_steps) {
   const ForceIsa before = force_isa();
   EXPECT_TRUE(set_force_isa(isa));
-  EngineConfig c = paper_config(0.5, 0.5);
-  c.liggghts_tangential = true;
-  c.container_radius = 0.005;
-  System s(c, lattice_column(bidisperse(400), c.container_radius, 0.0, 1.1e-3, 21));
+  const EngineConfig c = isa_config(0.5, true);
+  System s(c, isa_lattice(c));
   sparse_steps = dense_steps = 0;
   for (int k = 0; k < kDropSteps; ++k) {
     s.step();
-    // The condition the next step's force call tests (System::force_pairview).
-    (s.contact_count() * 5 < s.pair_count() ? sparse_steps : dense_steps) += 1;
+    (s.sparse_forces() ? sparse_steps : dense_steps) += 1;  // what the next force call does
   }
   set_force_isa(before);
   return state_by_id(s);

@@ -68,8 +68,8 @@ const std::vector<TableKeys>& schema() {
         "checkpoint_every"}},
       {"analysis", {"layers", "z_min", "z_max", "wall_band"}},
       {"engine",
-       {"dt", "dt_override", "skin", "liggghts_tangential", "reorder_every", "guard_every",
-        "guard_max_overlap", "guard_speed_factor", "use_device"}},
+       {"dt", "dt_override", "skin", "liggghts_tangential", "energy_ledger", "reorder_every",
+        "guard_every", "guard_max_overlap", "guard_speed_factor", "use_device"}},
   };
   return s;
 }
@@ -834,6 +834,7 @@ Scene read_scene(const toml::table& root, const std::string& source_name) {
   if (s.skin > dmax)
     en.fail("skin", "must be <= the largest diameter " + fmt(dmax) + " m (larger skins only inflate the neighbor lists)");
   s.liggghts_tangential = en.boolean("liggghts_tangential", false);
+  s.energy_ledger = en.boolean("energy_ledger", false);
   s.reorder_every = static_cast<int>(en.integer("reorder_every", 10, 0, big));
   s.guard_every = static_cast<int>(en.integer("guard_every", 200, 0, big));
   s.guard_max_overlap = en.number("guard_max_overlap", 0.25, [](double v) { return v > 0 && v <= 1; },
@@ -1070,6 +1071,7 @@ std::string effective_scene_toml(const Scene& s) {
   w.boolean("dt_override", s.dt_override);
   w.real("skin", s.skin, "m; 0: a tenth of the largest diameter");
   w.boolean("liggghts_tangential", s.liggghts_tangential);
+  w.boolean("energy_ledger", s.energy_ledger);
   w.integer("reorder_every", s.reorder_every);
   w.integer("guard_every", s.guard_every);
   w.real("guard_max_overlap", s.guard_max_overlap);
@@ -1181,7 +1183,10 @@ EngineConfig engine_config(const Scene& s) {
   c.guard_every = s.guard_every;
   c.guard_max_overlap = s.guard_max_overlap;
   c.guard_speed_factor = s.guard_speed_factor;
-  c.tally = s.trace_every > 0 || !s.trace_taps.empty();
+  // Only when asked: the energy traces and E_eff come from the layers' energies
+  // (System::label_energies), nothing the CLI writes reads the per-grain work, and it costs 5 % of
+  // every step.
+  c.tally = s.energy_ledger;
   c.use_device = s.use_device;
   return c;
 }

@@ -99,6 +99,7 @@ struct Scene {
   bool dt_override = false;
   double skin = 0;  // 0: a tenth of the largest diameter (kDefaultSkinOfDiameter)
   bool liggghts_tangential = false;
+  bool energy_ledger = false;  // the engine's per-grain contact and wall work (EngineConfig::tally)
   int reorder_every = 10;
   int guard_every = 200;
   double guard_max_overlap = 0.25;

@@ -987,10 +987,14 @@ void System::restore(const Snapshot& s) {
     const auto& src = need(name, v.size());
     for (std::size_t k = 0; k < v.size(); ++k) v[k] = static_cast<real>(src[k]);
   });
-  work_contact_ = need("work_contact", work_contact_.size());
-  work_wall_ = need("work_wall", work_wall_.size());
-  power_contact_ = need("power_contact", power_contact_.size());
-  power_wall_ = need("power_wall", power_wall_.size());
+  // A ledger the engine does not keep is ignored: runs written while scenes with traces still kept
+  // one resume without it.
+  if (feat_.tally) {
+    work_contact_ = need("work_contact", work_contact_.size());
+    work_wall_ = need("work_wall", work_wall_.size());
+    power_contact_ = need("power_contact", power_contact_.size());
+    power_wall_ = need("power_wall", power_wall_.size());
+  }
   t0_ = clock[0];
   dt_ = clock[1];  // the run may have switched steps after its pour
   fprm_.dt = static_cast<real>(dt_);

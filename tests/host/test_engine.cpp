@@ -509,5 +509,34 @@ TEST(Engine, LedgerWorkEqualsMechanicalEnergyChangePerGrain) {
   EXPECT_GT(wall, 0);
 }
 
+
+// The ledger is bookkeeping: with it or without, a tap moves every grain to the same bits, and a
+// checkpoint written with one (as runs of scenes with traces were) resumes in an engine without it.
+TEST(Engine, LedgerChangesNoTrajectoryAndItsCheckpointResumesWithoutIt) {
+  EngineConfig c = paper_config();
+  c.container_radius = 0.004;
+  c.moving_walls = true;
+  const GrainSet g = lattice_column(bidisperse(150), c.container_radius, 0.0, 1.05e-3, 8);
+  EngineConfig lc = c;
+  lc.tally = true;
+  System with(lc, g), without(c, g);
+  ASSERT_TRUE(with.features().tally);
+  ASSERT_FALSE(without.features().tally);
+  for (System* s : {&with, &without}) {
+    s->run(3000);
+    s->start_tap(0.002, kOmega);
+    s->run(6000);
+  }
+  EXPECT_EQ(state_by_id(with), state_by_id(without));
+  const System::Snapshot snap = with.snapshot();
+  EXPECT_EQ(snap.reals.at("work_contact").size(), static_cast<std::size_t>(with.size()));
+  System resumed(c, g);
+  resumed.restore(snap);
+  with.run(3000);
+  resumed.run(3000);
+  EXPECT_EQ(state_by_id(with), state_by_id(resumed));
+  EXPECT_TRUE(resumed.work_contact().empty());
+}
+
 }  // namespace
 }  // namespace tapdem

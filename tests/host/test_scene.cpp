@@ -370,7 +370,8 @@ TEST(Scene, EngineConfigMapsTheScene) {
   EXPECT_EQ(c.grain, s.grain);
   EXPECT_EQ(c.gravity, 9.81);
   EXPECT_TRUE(c.moving_walls);
-  EXPECT_TRUE(c.tally);  // the paper scene asks for energy traces
+  EXPECT_FALSE(c.tally);  // its energy traces come from the layers' energies, not the ledger
+  EXPECT_TRUE(engine_config(load_scene(kScenes + "paper.toml", {"engine.energy_ledger=true"})).tally);
   // The pour from the insertion top (0.26 m) is faster than the strongest tap's 2 A omega.
   EXPECT_DOUBLE_EQ(c.v_max, std::sqrt(2 * 9.81 * pour_z_top(s)));
   EXPECT_GT(c.v_max, 2 * 0.004 * s.omega);

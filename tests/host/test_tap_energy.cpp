@@ -15,12 +15,12 @@ namespace tapdem {
 namespace {
 
 // 500 of the paper's grains in an 8 mm silo, four layers; `ledger` turns the engine's per-grain
-// energy ledger on (scenes enable it with energy traces).
+// energy ledger on (engine.energy_ledger; energy traces do not need it).
 Scene small_pile(bool ledger = false) {
   std::vector<std::string> o = {"grains.count=500", "container.diameter=0.008", "analysis.layers=4",
                                 "analysis.z_min=0.0015", "analysis.z_max=0.0095",
                                 "analysis.wall_band=0.001"};
-  if (ledger) o.push_back("output.trace_every=1");
+  if (ledger) o.push_back("engine.energy_ledger=true");
   return load_scene(std::string(TAPDEM_SOURCE_DIR) + "/scenes/demo.toml", o);
 }
 

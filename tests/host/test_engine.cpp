@@ -509,13 +509,11 @@ TEST(Engine, LedgerWorkEqualsMechanicalEnergyChangePerGrain) {
   EXPECT_GT(wall, 0);
 }
 
-
 // The ledger is bookkeeping: with it or without, a tap moves every grain to the same bits, and a
 // checkpoint written with one (as runs of scenes with traces were) resumes in an engine without it.
 TEST(Engine, LedgerChangesNoTrajectoryAndItsCheckpointResumesWithoutIt) {
   EngineConfig c = paper_config();
   c.container_radius = 0.004;
-  c.moving_walls = true;
   const GrainSet g = lattice_column(bidisperse(150), c.container_radius, 0.0, 1.05e-3, 8);
   EngineConfig lc = c;
   lc.tally = true;

@@ -752,15 +752,15 @@ bool System::tap_finished() const {
   return true;
 }
 
-bool System::sparse_forces() const {
-  const std::int64_t touching = contact_count();  // the last call's (-1: not counted)
+bool System::sparse_forces(std::int64_t touching) const {
   return !hot_.empty() && touching >= 0 && touching * 5 < static_cast<std::int64_t>(npairs_);
 }
 
 // The pair view of a force call: on a sparse one it lends the kernel the grain marks that let it
 // skip the pair sums of idle grains (PairView::hot); the forces are the same to the bit either way.
-PairView System::force_pairview() {
-  const bool sparse = sparse_forces();  // before pairview() resets the counts it reads
+// `touching`: the last call's contacts (-1: not counted), read before pairview() resets them.
+PairView System::force_pairview(std::int64_t touching) {
+  const bool sparse = sparse_forces(touching);
   PairView v = pairview();
   if (sparse) v.hot = hot_.data();
   return v;
@@ -768,27 +768,38 @@ PairView System::force_pairview() {
 
 void System::compute_forces() {
   enter();
-  contact_forces(feat_, pview(), nview(cur_), force_pairview(), wview(), box_, fprm_, fwall_z_.data(),
-                 nullptr, on_device_);
+  contact_forces(feat_, pview(), nview(cur_), force_pairview(contact_count()), wview(), box_, fprm_,
+                 fwall_z_.data(), nullptr, on_device_);
 }
 
 void System::forces_and_kick(const IntegrateParams& prm) {
   enter();
   SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}};
-  contact_forces(feat_, pview(), nview(cur_), force_pairview(), wview(), box_, fprm_, fwall_z_.data(),
-                 &kick, on_device_);
+  contact_forces(feat_, pview(), nview(cur_), force_pairview(contact_count()), wview(), box_, fprm_,
+                 fwall_z_.data(), &kick, on_device_);
 }
 
 void System::step() {
   enter();
-  const real moved2 = integrate_first_half(pview(), iprm_, on_device_);
   ++step_in_epoch_;
   ++stats_.steps;
   for (auto& m : motions_) ++m.steps;
-  update_container();
+  update_container();  // the walls' state for this step's forces; the first half does not read it
   const real half = skin_ * real(0.5);
-  if (moved2 > half * half) rebuild();
-  forces_and_kick(iprm_);
+  // The force kernel takes the first half too, so that a step on host threads is one parallel
+  // region (FirstHalf). When the skin no longer holds, it returns before the forces: the list is
+  // rebuilt and the forces computed by a second call.
+  const std::int64_t touching = contact_count();
+  FirstHalf first{iprm_, half * half};
+  SecondHalf kick{iprm_, feat_.tally ? tview() : TallyView{}, &first};
+  contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
+                 fwall_z_.data(), &kick, on_device_);
+  if (first.moved2 > first.rebuild_d2) {
+    rebuild();
+    kick.first = nullptr;
+    contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
+                   fwall_z_.data(), &kick, on_device_);
+  }
   if (cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0) check_now();
 }
 

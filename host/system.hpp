@@ -112,7 +112,8 @@ class System {
   std::int64_t contact_count() const;
   // Whether the next force call is a sparse one (under a fifth of the last call's listed pairs
   // touched, as in a pile in flight): it then skips the pair sums of grains with no contact.
-  bool sparse_forces() const;
+  bool sparse_forces() const { return sparse_forces(contact_count()); }
+  bool sparse_forces(std::int64_t touching) const;  // the same for a given count
   index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
@@ -196,7 +197,7 @@ class System {
   NeighborView nview(int which);
   WallHistoryView wview();
   PairView pairview();
-  PairView force_pairview();  // pairview() plus the grain marks of a sparse step
+  PairView force_pairview(std::int64_t touching);  // pairview() plus a sparse step's grain marks
   void link_pair_scratch();
   void flush_pair_history();
   TallyView tview();

@@ -10,6 +10,9 @@
 
 #if !TAPDEM_OFFLOAD
 #include <omp.h>
+#include <sched.h>
+
+#include <atomic>
 #endif
 
 #ifndef TAPDEM_FORCE_NS
@@ -29,6 +32,34 @@ namespace tapdem::TAPDEM_FORCE_NS {
 namespace {
 
 constexpr bool kVector = TAPDEM_FORCE_VECTOR != 0;
+
+#if !TAPDEM_OFFLOAD
+// The barriers inside the host region. libgomp's last thread to arrive at a barrier always makes a
+// futex system call (1.6 us a barrier on the project's VM, against 0.2 us here). The waiting threads
+// spin, and yield once the wait is long, as when there are more threads than cores.
+struct SpinBarrier {
+  std::atomic<unsigned> arrived{0}, generation{0};
+
+  void wait(unsigned threads) {
+    if (threads <= 1) return;
+    const unsigned g = generation.load(std::memory_order_acquire);
+    if (arrived.fetch_add(1, std::memory_order_acq_rel) + 1 == threads) {
+      arrived.store(0, std::memory_order_relaxed);
+      generation.store(g + 1, std::memory_order_release);
+      return;
+    }
+    for (unsigned k = 0; generation.load(std::memory_order_acquire) == g; ++k) {
+      if (k < 2048) {
+#if defined(__x86_64__) || defined(__i386__)
+        __builtin_ia32_pause();
+#endif
+      } else {
+        sched_yield();
+      }
+    }
+  }
+};
+#endif
 
 // Pass 2's grain loop: a device loop under offload; on the host a thread's loop over its range.
 #if TAPDEM_OFFLOAD
@@ -328,12 +359,22 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   // pass 2 over the grains. A grain's data thus stays in one core's cache from step to step; handing
   // out chunks dynamically made both threads read what the other core wrote, 0.6x as fast here.
   // Offload runs each pass as one device loop over everything.
-#if !TAPDEM_OFFLOAD
+  FirstHalf* fused = kicked ? kick->first : nullptr;
+#if TAPDEM_OFFLOAD
+  // A device loop of its own: launches are asynchronous there, so no region is saved by fusing.
+  if (fused != nullptr) {
+    fused->moved2 = integrate_first_half(p, fused->prm, on_device);
+    if (fused->moved2 > fused->rebuild_d2) return;
+  }
+#else
+  SpinBarrier barrier;
+  if (fused != nullptr) fused->moved2 = 0;
 #pragma omp parallel if(::tapdem::g_host_parallel)
 #endif
   {
     index_t g0 = 0, g1 = n, k0 = 0, k1 = np;
 #if !TAPDEM_OFFLOAD
+    const auto threads = static_cast<unsigned>(omp_get_num_threads());
     {
       // The split of `schedule(static)`, so integrate_first_half's loop gives each thread the same.
       const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
@@ -344,6 +385,41 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       k0 = g0 < n ? pv.offset[g0] : np;
       k1 = g1 < n ? pv.offset[g1] : np;
     }
+    bool go = true;
+    if (fused != nullptr) {
+      // The fused first half step (FirstHalf) over this thread's grains, then the largest
+      // displacement of all: a maximum, the same whatever the order the threads arrive in.
+      const IntegrateParams& ip = fused->prm;
+      const real fdt = ip.dt, fh = real(0.5) * ip.dt, fgx = ip.gx, fgy = ip.gy, fgz = ip.gz;
+      real *xm = p.x, *ym = p.y, *zm = p.z, *vxm = p.vx, *vym = p.vy, *vzm = p.vz;
+      real *wxm = p.wx, *wym = p.wy, *wzm = p.wz;
+      const real *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
+      real most = 0;
+      if (ip.rotation) {
+#pragma omp simd reduction(max : most)
+        for (index_t i = g0; i < g1; ++i) {
+          const real d2 = first_half_grain<true>(i, xm, ym, zm, vxm, vym, vzm, wxm, wym, wzm, fx, fy,
+                                                 fz, tx, ty, tz, inv_mass, inv_inertia, x0, y0, z0,
+                                                 fdt, fh, fgx, fgy, fgz);
+          most = most < d2 ? d2 : most;
+        }
+      } else {
+#pragma omp simd reduction(max : most)
+        for (index_t i = g0; i < g1; ++i) {
+          const real d2 = first_half_grain<false>(i, xm, ym, zm, vxm, vym, vzm, wxm, wym, wzm, fx,
+                                                  fy, fz, tx, ty, tz, inv_mass, inv_inertia, x0, y0,
+                                                  z0, fdt, fh, fgx, fgy, fgz);
+          most = most < d2 ? d2 : most;
+        }
+      }
+      std::atomic_ref<real> all(fused->moved2);
+      for (real cur = all.load(std::memory_order_relaxed);
+           most > cur && !all.compare_exchange_weak(cur, most, std::memory_order_relaxed);) {
+      }
+      barrier.wait(threads);  // every grain has moved, and `all` holds the maximum
+      go = !(all.load(std::memory_order_relaxed) > fused->rebuild_d2);
+    }
+    if (go) {
 #endif
     // This thread's ring of pack rows (PairView::pack). Rows are written just ahead of the pairs
     // that read them, so they are still in the core's cache and cost no memory traffic of their
@@ -596,7 +672,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = static_cast<index_t>(touching);
 #endif
 #if !TAPDEM_OFFLOAD
-#pragma omp barrier
+    barrier.wait(threads);
 #endif
     {
       // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
@@ -778,6 +854,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         }
       }
     }
+#if !TAPDEM_OFFLOAD
+    }  // go
+#endif
   }
 }
 

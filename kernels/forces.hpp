@@ -29,9 +29,24 @@ struct ForceParams {
 
 // The velocity Verlet second half step (integrate.hpp), which contact_forces can take on: each
 // grain's new force is at hand in its pass there, so the step needs no sweep of its own.
+struct FirstHalf;
 struct SecondHalf {
   IntegrateParams prm;
-  TallyView tally;  // the energy ledger, for instances with Features::tally
+  TallyView tally;            // the energy ledger, for instances with Features::tally
+  FirstHalf* first = nullptr;  // host threads only: take the step's first half as well
+};
+
+// The step's first half (integrate_first_half) taken inside the force kernel's parallel region, so
+// that a host step is one region: each thread advances its own grains (the same split as the
+// force passes), the threads agree on the largest squared displacement since the list was built,
+// and the forces follow only while it is at most `rebuild_d2`. Otherwise the kernel returns with
+// the grains advanced and no forces computed: the caller rebuilds the list and calls it again
+// without `first`. Each region costs a wake-up of the team and a barrier with a system call in
+// libgomp (3.3 us on the project's VM, docs/performance.md).
+struct FirstHalf {
+  IntegrateParams prm;
+  real rebuild_d2 = 0;
+  real moved2 = 0;  // out: the largest squared displacement
 };
 
 // With box.piles > 1 (a batched ensemble), p.pile says which container each grain is in.

@@ -23,28 +23,9 @@ real first_half(const ParticleView& p, const IntegrateParams& prm, bool on_devic
   real most = 0;
   TAPDEM_PARALLEL_FOR_SIMD_MAX(on_device, most)
   for (index_t i = 0; i < n; ++i) {
-    const accum a = h * im[i];
-    const accum ux = accum(vx[i]) + a * fx[i] + h * gx;
-    const accum uy = accum(vy[i]) + a * fy[i] + h * gy;
-    const accum uz = accum(vz[i]) + a * fz[i] + h * gz;
-    vx[i] = static_cast<real>(ux);
-    vy[i] = static_cast<real>(uy);
-    vz[i] = static_cast<real>(uz);
-    const real xn = static_cast<real>(accum(x[i]) + dt * ux);
-    const real yn = static_cast<real>(accum(y[i]) + dt * uy);
-    const real zn = static_cast<real>(accum(z[i]) + dt * uz);
-    x[i] = xn;
-    y[i] = yn;
-    z[i] = zn;
-    const real dx = xn - x0[i], dy = yn - y0[i], dz = zn - z0[i];
-    const real d2 = dx * dx + dy * dy + dz * dz;
+    const real d2 = first_half_grain<Rot>(i, x, y, z, vx, vy, vz, wx, wy, wz, fx, fy, fz, tx, ty,
+                                          tz, im, ii, x0, y0, z0, dt, h, gx, gy, gz);
     most = most < d2 ? d2 : most;
-    if constexpr (Rot) {
-      const real b = h * ii[i];
-      wx[i] += b * tx[i];
-      wy[i] += b * ty[i];
-      wz[i] += b * tz[i];
-    }
   }
   return most;
 }

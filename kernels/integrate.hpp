@@ -17,6 +17,38 @@ struct IntegrateParams {
 // same sweep, so the test costs no pass over the grains of its own.
 real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device);
 
+// One grain's first half step, returning its squared displacement since the list was built. Both
+// integrate_first_half and the force kernel's fused step (FirstHalf, forces.hpp) run this one body,
+// so they give the same bits.
+template <bool Rot>
+[[gnu::always_inline]] inline real first_half_grain(
+    index_t i, real* x, real* y, real* z, real* vx, real* vy, real* vz, real* wx, real* wy,
+    real* wz, const real* fx, const real* fy, const real* fz, const real* tx, const real* ty,
+    const real* tz, const real* im, const real* ii, const real* x0, const real* y0,
+    const real* z0, real dt, real h, real gx, real gy, real gz) {
+  const accum a = h * im[i];
+  const accum ux = accum(vx[i]) + a * fx[i] + h * gx;
+  const accum uy = accum(vy[i]) + a * fy[i] + h * gy;
+  const accum uz = accum(vz[i]) + a * fz[i] + h * gz;
+  vx[i] = static_cast<real>(ux);
+  vy[i] = static_cast<real>(uy);
+  vz[i] = static_cast<real>(uz);
+  const real xn = static_cast<real>(accum(x[i]) + dt * ux);
+  const real yn = static_cast<real>(accum(y[i]) + dt * uy);
+  const real zn = static_cast<real>(accum(z[i]) + dt * uz);
+  x[i] = xn;
+  y[i] = yn;
+  z[i] = zn;
+  const real dx = xn - x0[i], dy = yn - y0[i], dz = zn - z0[i];
+  if constexpr (Rot) {
+    const real b = h * ii[i];
+    wx[i] += b * tx[i];
+    wy[i] += b * ty[i];
+    wz[i] += b * tz[i];
+  }
+  return dx * dx + dy * dy + dz * dz;
+}
+
 // The second half step, v += dt/2 (f/m + g); w += dt/2 t/I, with a tally also the contact and
 // wall work by the trapezoid rule, runs inside the force kernel (contact_forces with a
 // SecondHalf), where each grain's new force is at hand.

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "kernels/forces.hpp"
+#include "kernels/integrate.hpp"
 #include "kernels/kernel_support.hpp"
 #include "kernels/neighbor.hpp"
 
@@ -191,6 +192,121 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
                 << " " << counted << ", with a nonzero force " << touching << "\n";
       EXPECT_EQ(static_cast<std::size_t>(counted_base), touching) << what;
       EXPECT_EQ(counted, counted_base) << what;
+    }
+  }
+  set_force_isa(before);
+}
+
+// One step of the pile on `threads` threads: the first half either by integrate_first_half and then
+// the force call (fused = false), or inside the force call (FirstHalf) with the given limit on the
+// squared displacement. Returns every grain's x, v, w, f, t, then each pair's results and history;
+// *moved2: the largest squared displacement either way.
+std::vector<real> one_step(Pile s, ForceIsa isa, int threads, bool fused, real limit, real* moved2) {
+  EXPECT_TRUE(set_force_isa(isa));
+  const int before = omp_get_max_threads();
+  omp_set_num_threads(threads);
+  const index_t n = s.n;
+  std::mt19937_64 gen(5);
+  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
+  std::vector<real> f[6];
+  for (int a = 0; a < 6; ++a) {
+    f[a].resize(n);
+    for (auto& v : f[a]) v = a < 3 ? force(gen) : torque(gen);  // the last step's, which the kick reads
+  }
+  std::vector<real> res[9];
+  for (auto& v : res) v.assign(s.first.size(), 0);
+  for (int a = 0; a < 3; ++a) res[6 + a] = s.hist[a];
+  const index_t rows = 256 * threads;
+  std::vector<real> pack(kPackWidth * static_cast<std::size_t>(rows) + 64 / sizeof(real), real(-1));
+  ParticleView p = s.c.view();
+  p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
+  p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
+  p.fx = f[0].data(); p.fy = f[1].data(); p.fz = f[2].data();
+  p.tx = f[3].data(); p.ty = f[4].data(); p.tz = f[5].data();
+  p.inv_mass = s.im.data(); p.inv_inertia = s.ii.data();
+  // The list was built where the grains are; x0 a little off, so each grain has moved.
+  for (index_t i = 0; i < n; ++i) {
+    s.c.x0[i] = s.c.x[i] - real(1e-6) * static_cast<real>(i % 7);
+    s.c.y0[i] = s.c.y[i];
+    s.c.z0[i] = s.c.z[i] + real(1e-6);
+  }
+  std::vector<real> wh[3];
+  for (auto& v : wh) v.assign(kNumWalls * static_cast<std::size_t>(n), 0);
+  WallHistoryView w{n, wh[0].data(), wh[1].data(), wh[2].data()};
+  ContainerState box;
+  box.radius = 0.05;
+  box.z_floor[0] = real(1.2e-3);  // the floor touches the lowest layer
+  Features feat;
+  feat.tangential = TangentialMode::liggghts;
+  feat.polydisperse = true;
+  feat.moving_walls = false;
+  ForceParams prm;
+  prm.grain.e_star = 3.5e10;
+  prm.grain.g_star = 1.3e10;
+  prm.grain.damp = 0.5;
+  prm.grain.mu = 0.5;
+  prm.grain.t_ratio = std::sqrt(4 * prm.grain.g_star / prm.grain.e_star);
+  prm.wall = prm.grain;
+  prm.dt = 1e-7;
+  IntegrateParams ip;
+  ip.dt = prm.dt;
+  ip.gz = -9.81;
+  PairView pv = s.view(res, force_isa_vector(isa) ? pack_aligned(pack.data()) : nullptr,
+                       force_isa_vector(isa) ? 256 : 0);
+  FirstHalf first{ip, limit};
+  SecondHalf kick{ip, TallyView{}, fused ? &first : nullptr};
+  if (!fused) *moved2 = integrate_first_half(p, ip, false);
+  contact_forces(feat, p, s.nl.view(), pv, w, box, prm, nullptr, &kick, false);
+  if (fused) *moved2 = first.moved2;
+  omp_set_num_threads(before);
+  std::vector<real> out;
+  for (const auto* v : {&s.c.x, &s.c.y, &s.c.z, &s.vx, &s.vy, &s.vz, &s.wx, &s.wy, &s.wz})
+    out.insert(out.end(), v->begin(), v->end());
+  for (auto& v : f) out.insert(out.end(), v.begin(), v.end());
+  for (auto& v : res) out.insert(out.end(), v.begin(), v.begin() + s.np);
+  return out;
+}
+
+// The step's first half taken inside the force kernel's region (FirstHalf: one parallel region a
+// step) against the separate sweep and force call, bit for bit, on one thread and on two, for every
+// instance; and with the displacement over the limit, the kernel stops after the first half.
+TEST(Forces, FusedFirstHalfGivesTheSeparateStepsBits) {
+  const ForceIsa before = force_isa();
+  std::vector<ForceIsa> isas = vector_isas();
+  isas.insert(isas.begin(), ForceIsa::base);
+  const Pile s(false, 23);
+  const std::size_t n = static_cast<std::size_t>(s.n);
+  for (const ForceIsa isa : isas) {
+    for (const int threads : {1, 2}) {
+      const std::string what = std::string(force_isa_name(isa)) + ", " + std::to_string(threads) + " threads";
+      real m_sep = -1, m_fused = -1, m_over = -1;
+      const auto a = one_step(s, isa, threads, false, 0, &m_sep);
+      const auto b = one_step(s, isa, threads, true, real(1), &m_fused);
+      const auto c = one_step(s, isa, threads, true, m_sep * real(0.5), &m_over);
+      ASSERT_EQ(a.size(), b.size()) << what;
+      std::size_t differ = 0, moved_differ = 0, forces_kept = 0;
+      for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+      // Over the limit: positions as after the separate first half (v and w then also carry the
+      // second half there, so only x is compared), and the forces still the last step's.
+      for (std::size_t k = 0; k < 3 * n; ++k) moved_differ += a[k] != c[k];
+      const auto d = one_step(s, isa, threads, true, real(1), &m_fused);  // and again: the same
+      for (std::size_t k = 0; k < a.size(); ++k) differ += b[k] != d[k];
+      std::mt19937_64 gen(5);
+      std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
+      for (int q = 0; q < 6; ++q)
+        for (std::size_t i = 0; i < n; ++i) {
+          const real want = static_cast<real>(q < 3 ? force(gen) : torque(gen));
+          forces_kept += c[(9 + q) * n + i] == want;
+        }
+      std::cout << "[forces] fused first half, " << what << ": " << differ << " of " << 2 * a.size()
+                << " values differ from the separate step (tolerance 0); over the limit " << moved_differ
+                << " positions differ and " << forces_kept << " of " << 6 * n << " forces are the last step's\n";
+      EXPECT_EQ(differ, 0u) << what;
+      EXPECT_EQ(m_fused, m_sep) << what;
+      EXPECT_GT(m_sep, 0) << what;
+      EXPECT_EQ(m_over, m_sep) << what;
+      EXPECT_EQ(moved_differ, 0u) << what;
+      EXPECT_EQ(forces_kept, 6 * n) << what;
     }
   }
   set_force_isa(before);

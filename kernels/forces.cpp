@@ -354,11 +354,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     pw = kick->tally.power_wall;
   }
 
-  // Host threads share one parallel region, and each keeps one range of grains for both passes
-  // and for the integrator's static loops: pass 1 over the pairs those grains own, a barrier, then
-  // pass 2 over the grains. A grain's data thus stays in one core's cache from step to step; handing
-  // out chunks dynamically made both threads read what the other core wrote, 0.6x as fast here.
-  // Offload runs each pass as one device loop over everything.
+  // Host threads share one parallel region, and each keeps one range of grains throughout: the
+  // fused first half (FirstHalf) over those grains, a barrier, pass 1 over the pairs they own, a
+  // barrier, then pass 2 over the grains. A grain's data thus stays in one core's cache from step to
+  // step; handing out chunks dynamically made both threads read what the other core wrote, 0.6x as
+  // fast here. Offload runs each pass as one device loop over everything.
   FirstHalf* fused = kicked ? kick->first : nullptr;
 #if TAPDEM_OFFLOAD
   // A device loop of its own: launches are asynchronous there, so no region is saved by fusing.
@@ -376,7 +376,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
 #if !TAPDEM_OFFLOAD
     const auto threads = static_cast<unsigned>(omp_get_num_threads());
     {
-      // The split of `schedule(static)`, so integrate_first_half's loop gives each thread the same.
+      // The split of `schedule(static)`, which the engine's other host loops use as well.
       const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
       const index_t q = n / nt, r = n % nt;
       g0 = t * q + std::min(t, r);

@@ -389,29 +389,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     if (fused != nullptr) {
       // The fused first half step (FirstHalf) over this thread's grains, then the largest
       // displacement of all: a maximum, the same whatever the order the threads arrive in.
-      const IntegrateParams& ip = fused->prm;
-      const real fdt = ip.dt, fh = real(0.5) * ip.dt, fgx = ip.gx, fgy = ip.gy, fgz = ip.gz;
-      real *xm = p.x, *ym = p.y, *zm = p.z, *vxm = p.vx, *vym = p.vy, *vzm = p.vz;
-      real *wxm = p.wx, *wym = p.wy, *wzm = p.wz;
-      const real *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
-      real most = 0;
-      if (ip.rotation) {
-#pragma omp simd reduction(max : most)
-        for (index_t i = g0; i < g1; ++i) {
-          const real d2 = first_half_grain<true>(i, xm, ym, zm, vxm, vym, vzm, wxm, wym, wzm, fx, fy,
-                                                 fz, tx, ty, tz, inv_mass, inv_inertia, x0, y0, z0,
-                                                 fdt, fh, fgx, fgy, fgz);
-          most = most < d2 ? d2 : most;
-        }
-      } else {
-#pragma omp simd reduction(max : most)
-        for (index_t i = g0; i < g1; ++i) {
-          const real d2 = first_half_grain<false>(i, xm, ym, zm, vxm, vym, vzm, wxm, wym, wzm, fx,
-                                                  fy, fz, tx, ty, tz, inv_mass, inv_inertia, x0, y0,
-                                                  z0, fdt, fh, fgx, fgy, fgz);
-          most = most < d2 ? d2 : most;
-        }
-      }
+      const real most = fused->prm.rotation ? first_half_range<true>(p, fused->prm, g0, g1)
+                                            : first_half_range<false>(p, fused->prm, g0, g1);
       std::atomic_ref<real> all(fused->moved2);
       for (real cur = all.load(std::memory_order_relaxed);
            most > cur && !all.compare_exchange_weak(cur, most, std::memory_order_relaxed);) {

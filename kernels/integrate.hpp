@@ -49,6 +49,27 @@ template <bool Rot>
   return dx * dx + dy * dy + dz * dz;
 }
 
+// The first half over grains [i0, i1) as one vector loop: the fused step's per-thread sweep.
+// Always inlined, as first_half_grain is: each force instance (forces.cpp, compiled once per
+// instruction set) must run its own copy, where an out-of-line one would be a single weak symbol
+// that the linker takes from any of them.
+template <bool Rot>
+[[gnu::always_inline]] inline real first_half_range(const ParticleView& p, const IntegrateParams& prm, index_t i0, index_t i1) {
+  real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
+  real *wx = p.wx, *wy = p.wy, *wz = p.wz;
+  const real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
+  const real *im = p.inv_mass, *ii = p.inv_inertia, *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
+  const real dt = prm.dt, h = real(0.5) * prm.dt, gx = prm.gx, gy = prm.gy, gz = prm.gz;
+  real most = 0;
+#pragma omp simd reduction(max : most)
+  for (index_t i = i0; i < i1; ++i) {
+    const real d2 = first_half_grain<Rot>(i, x, y, z, vx, vy, vz, wx, wy, wz, fx, fy, fz, tx, ty,
+                                          tz, im, ii, x0, y0, z0, dt, h, gx, gy, gz);
+    most = most < d2 ? d2 : most;
+  }
+  return most;
+}
+
 // The second half step, v += dt/2 (f/m + g); w += dt/2 t/I, with a tally also the contact and
 // wall work by the trapezoid rule, runs inside the force kernel (contact_forces with a
 // SecondHalf), where each grain's new force is at hand.

@@ -85,6 +85,30 @@ struct Pile {
   }
 };
 
+// The pile's grains as a particle view, with f (6 arrays: force, then torque) as theirs.
+ParticleView particles(Pile& s, std::vector<real>* f) {
+  ParticleView p = s.c.view();
+  p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
+  p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
+  p.fx = f[0].data(); p.fy = f[1].data(); p.fz = f[2].data();
+  p.tx = f[3].data(); p.ty = f[4].data(); p.tz = f[5].data();
+  p.inv_mass = s.im.data(); p.inv_inertia = s.ii.data();
+  return p;
+}
+
+// The contact law of these tests, grain on grain and grain on wall.
+ForceParams test_law(TangentialMode mode) {
+  ForceParams prm;
+  prm.grain.e_star = 3.5e10;
+  prm.grain.g_star = 1.3e10;
+  prm.grain.damp = 0.5;
+  prm.grain.mu = mode == TangentialMode::none ? 0 : 0.5;
+  prm.grain.t_ratio = std::sqrt(4 * prm.grain.g_star / prm.grain.e_star);
+  prm.wall = prm.grain;
+  prm.dt = 1e-7;
+  return prm;
+}
+
 // One force call; returns f and t per grain, then each pair's results and new history.
 // ring_rows: rows of pack per thread (0: none); with_reach: tell the kernel the list's reach.
 // contacts: where to put the pairs the kernel counted in contact (summed over its threads).
@@ -102,12 +126,7 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
   const index_t rows = ring_rows * omp_get_max_threads();
   std::vector<real> pack(kPackWidth * static_cast<std::size_t>(rows) + 64 / sizeof(real), real(-1));
   real* ring = pack_aligned(pack.data());
-  ParticleView p = s.c.view();
-  p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
-  p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
-  p.fx = f[0].data(); p.fy = f[1].data(); p.fz = f[2].data();
-  p.tx = f[3].data(); p.ty = f[4].data(); p.tz = f[5].data();
-  p.inv_mass = s.im.data(); p.inv_inertia = s.ii.data();
+  ParticleView p = particles(s, f);
   std::vector<real> wh[3];
   for (auto& v : wh) v.assign(kNumWalls * static_cast<std::size_t>(n), 0);
   WallHistoryView w{n, wh[0].data(), wh[1].data(), wh[2].data()};
@@ -118,14 +137,7 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
   feat.tangential = mode;
   feat.polydisperse = !mono;
   feat.moving_walls = false;
-  ForceParams prm;
-  prm.grain.e_star = 3.5e10;
-  prm.grain.g_star = 1.3e10;
-  prm.grain.damp = 0.5;
-  prm.grain.mu = mode == TangentialMode::none ? 0 : 0.5;
-  prm.grain.t_ratio = std::sqrt(4 * prm.grain.g_star / prm.grain.e_star);
-  prm.wall = prm.grain;
-  prm.dt = 1e-7;
+  ForceParams prm = test_law(mode);
   prm.mono_radius = 0.5e-3;
   prm.mono_mass = 1 / s.im[0];
   PairView pv = s.view(res, rows > 0 ? ring : nullptr, rows, with_reach ? reach : -1);
@@ -197,33 +209,25 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
   set_force_isa(before);
 }
 
-// One step of the pile on `threads` threads: the first half either by integrate_first_half and then
+// One step of the pile on `threads` threads from the last step's forces and torques `last` (6 n
+// values): the first half either by integrate_first_half and then
 // the force call (fused = false), or inside the force call (FirstHalf) with the given limit on the
 // squared displacement. Returns every grain's x, v, w, f, t, then each pair's results and history;
 // *moved2: the largest squared displacement either way.
-std::vector<real> one_step(Pile s, ForceIsa isa, int threads, bool fused, real limit, real* moved2) {
+std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, int threads,
+                           bool fused, real limit, real* moved2) {
   EXPECT_TRUE(set_force_isa(isa));
   const int before = omp_get_max_threads();
   omp_set_num_threads(threads);
   const index_t n = s.n;
-  std::mt19937_64 gen(5);
-  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
-  std::vector<real> f[6];
-  for (int a = 0; a < 6; ++a) {
-    f[a].resize(n);
-    for (auto& v : f[a]) v = a < 3 ? force(gen) : torque(gen);  // the last step's, which the kick reads
-  }
+  std::vector<real> f[6];  // the last step's forces and torques, which the kick reads
+  for (int a = 0; a < 6; ++a) f[a].assign(last.begin() + a * n, last.begin() + (a + 1) * n);
   std::vector<real> res[9];
   for (auto& v : res) v.assign(s.first.size(), 0);
   for (int a = 0; a < 3; ++a) res[6 + a] = s.hist[a];
   const index_t rows = 256 * threads;
   std::vector<real> pack(kPackWidth * static_cast<std::size_t>(rows) + 64 / sizeof(real), real(-1));
-  ParticleView p = s.c.view();
-  p.vx = s.vx.data(); p.vy = s.vy.data(); p.vz = s.vz.data();
-  p.wx = s.wx.data(); p.wy = s.wy.data(); p.wz = s.wz.data();
-  p.fx = f[0].data(); p.fy = f[1].data(); p.fz = f[2].data();
-  p.tx = f[3].data(); p.ty = f[4].data(); p.tz = f[5].data();
-  p.inv_mass = s.im.data(); p.inv_inertia = s.ii.data();
+  ParticleView p = particles(s, f);
   // The list was built where the grains are; x0 a little off, so each grain has moved.
   for (index_t i = 0; i < n; ++i) {
     s.c.x0[i] = s.c.x[i] - real(1e-6) * static_cast<real>(i % 7);
@@ -240,14 +244,7 @@ std::vector<real> one_step(Pile s, ForceIsa isa, int threads, bool fused, real l
   feat.tangential = TangentialMode::liggghts;
   feat.polydisperse = true;
   feat.moving_walls = false;
-  ForceParams prm;
-  prm.grain.e_star = 3.5e10;
-  prm.grain.g_star = 1.3e10;
-  prm.grain.damp = 0.5;
-  prm.grain.mu = 0.5;
-  prm.grain.t_ratio = std::sqrt(4 * prm.grain.g_star / prm.grain.e_star);
-  prm.wall = prm.grain;
-  prm.dt = 1e-7;
+  const ForceParams prm = test_law(TangentialMode::liggghts);
   IntegrateParams ip;
   ip.dt = prm.dt;
   ip.gz = -9.81;
@@ -276,28 +273,27 @@ TEST(Forces, FusedFirstHalfGivesTheSeparateStepsBits) {
   isas.insert(isas.begin(), ForceIsa::base);
   const Pile s(false, 23);
   const std::size_t n = static_cast<std::size_t>(s.n);
+  std::mt19937_64 gen(5);
+  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
+  std::vector<real> last(6 * n);
+  for (std::size_t k = 0; k < last.size(); ++k)
+    last[k] = static_cast<real>(k < 3 * n ? force(gen) : torque(gen));
   for (const ForceIsa isa : isas) {
     for (const int threads : {1, 2}) {
       const std::string what = std::string(force_isa_name(isa)) + ", " + std::to_string(threads) + " threads";
       real m_sep = -1, m_fused = -1, m_over = -1;
-      const auto a = one_step(s, isa, threads, false, 0, &m_sep);
-      const auto b = one_step(s, isa, threads, true, real(1), &m_fused);
-      const auto c = one_step(s, isa, threads, true, m_sep * real(0.5), &m_over);
+      const auto a = one_step(s, last, isa, threads, false, 0, &m_sep);
+      const auto b = one_step(s, last, isa, threads, true, real(1), &m_fused);
+      const auto c = one_step(s, last, isa, threads, true, m_sep * real(0.5), &m_over);
       ASSERT_EQ(a.size(), b.size()) << what;
       std::size_t differ = 0, moved_differ = 0, forces_kept = 0;
       for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
       // Over the limit: positions as after the separate first half (v and w then also carry the
       // second half there, so only x is compared), and the forces still the last step's.
       for (std::size_t k = 0; k < 3 * n; ++k) moved_differ += a[k] != c[k];
-      const auto d = one_step(s, isa, threads, true, real(1), &m_fused);  // and again: the same
+      const auto d = one_step(s, last, isa, threads, true, real(1), &m_fused);  // and again: the same
       for (std::size_t k = 0; k < a.size(); ++k) differ += b[k] != d[k];
-      std::mt19937_64 gen(5);
-      std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
-      for (int q = 0; q < 6; ++q)
-        for (std::size_t i = 0; i < n; ++i) {
-          const real want = static_cast<real>(q < 3 ? force(gen) : torque(gen));
-          forces_kept += c[(9 + q) * n + i] == want;
-        }
+      for (std::size_t k = 0; k < 6 * n; ++k) forces_kept += c[9 * n + k] == last[k];
       std::cout << "[forces] fused first half, " << what << ": " << differ << " of " << 2 * a.size()
                 << " values differ from the separate step (tolerance 0); over the limit " << moved_differ
                 << " positions differ and " << forces_kept << " of " << 6 * n << " forces are the last step's\n";

@@ -772,10 +772,12 @@ void System::compute_forces() {
                  fwall_z_.data(), nullptr, on_device_);
 }
 
-void System::forces_and_kick(const IntegrateParams& prm) {
+void System::forces_and_kick(const IntegrateParams& prm) { forces_and_kick(prm, contact_count(), nullptr); }
+
+void System::forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first) {
   enter();
-  SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}};
-  contact_forces(feat_, pview(), nview(cur_), force_pairview(contact_count()), wview(), box_, fprm_,
+  SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}, first};
+  contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
                  fwall_z_.data(), &kick, on_device_);
 }
 
@@ -789,16 +791,13 @@ void System::step() {
   // The force kernel takes the first half too, so that a step on host threads is one parallel
   // region (FirstHalf). When the skin no longer holds, it returns before the forces: the list is
   // rebuilt and the forces computed by a second call.
+  // The sparse test of both calls uses the last step's count: a call that returns early counts none.
   const std::int64_t touching = contact_count();
   FirstHalf first{iprm_, half * half};
-  SecondHalf kick{iprm_, feat_.tally ? tview() : TallyView{}, &first};
-  contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
-                 fwall_z_.data(), &kick, on_device_);
+  forces_and_kick(iprm_, touching, &first);
   if (first.moved2 > first.rebuild_d2) {
     rebuild();
-    kick.first = nullptr;
-    contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
-                   fwall_z_.data(), &kick, on_device_);
+    forces_and_kick(iprm_, touching, nullptr);
   }
   if (cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0) check_now();
 }

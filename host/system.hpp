@@ -198,6 +198,8 @@ class System {
   WallHistoryView wview();
   PairView pairview();
   PairView force_pairview(std::int64_t touching);  // pairview() plus a sparse step's grain marks
+  // forces_and_kick with the last call's contact count and, for a step, the fused first half.
+  void forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first);
   void link_pair_scratch();
   void flush_pair_history();
   TallyView tview();

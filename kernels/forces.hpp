@@ -33,7 +33,7 @@ struct FirstHalf;
 struct SecondHalf {
   IntegrateParams prm;
   TallyView tally;            // the energy ledger, for instances with Features::tally
-  FirstHalf* first = nullptr;  // host threads only: take the step's first half as well
+  FirstHalf* first = nullptr;  // take the step's first half as well (FirstHalf)
 };
 
 // The step's first half (integrate_first_half) taken inside the force kernel's parallel region, so
@@ -42,7 +42,8 @@ struct SecondHalf {
 // and the forces follow only while it is at most `rebuild_d2`. Otherwise the kernel returns with
 // the grains advanced and no forces computed: the caller rebuilds the list and calls it again
 // without `first`. Each region costs a wake-up of the team and a barrier with a system call in
-// libgomp (3.3 us on the project's VM, docs/performance.md).
+// libgomp (3.3 us on the project's VM, docs/performance.md). The offload build honours it too, as a
+// device loop of its own ahead of the passes.
 struct FirstHalf {
   IntegrateParams prm;
   real rebuild_d2 = 0;

@@ -28,9 +28,11 @@ function(tapdem_force_object name ns modes)
   target_compile_options(tapdem_forces_${name} PRIVATE ${TAPDEM_KERNEL_FLAGS} ${ARGN} -Wall -Wextra)
   target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_${name}>)
 endfunction()
+# The vector instances are unrolled as well: 1.08-1.12 x on one thread (AVX-512 and AVX2 alike,
+# bitwise the same), where the same flag made the scalar `base` loop 5 % slower (docs/performance.md).
 function(tapdem_force_instance isa define)
-  tapdem_force_object(${isa} force_${isa} 1 ${ARGN})
-  tapdem_force_object(${isa}_frictionless force_${isa} 2 ${ARGN} -fno-tree-sink)
+  tapdem_force_object(${isa} force_${isa} 1 ${ARGN} -funroll-loops)
+  tapdem_force_object(${isa}_frictionless force_${isa} 2 ${ARGN} -funroll-loops -fno-tree-sink)
   target_compile_definitions(tapdem_kernels PRIVATE ${define}=1)
 endfunction()
 

@@ -28,7 +28,7 @@ function(tapdem_force_object name ns modes)
   target_compile_options(tapdem_forces_${name} PRIVATE ${TAPDEM_KERNEL_FLAGS} ${ARGN} -Wall -Wextra)
   target_sources(tapdem_kernels PRIVATE $<TARGET_OBJECTS:tapdem_forces_${name}>)
 endfunction()
-# The vector instances are unrolled as well: 1.08-1.12 x on one thread (AVX-512 and AVX2 alike,
+# The vector instances are unrolled as well: 1.07-1.12 x on one thread (AVX-512 and AVX2 alike,
 # bitwise the same), where the same flag made the scalar `base` loop 5 % slower (docs/performance.md).
 function(tapdem_force_instance isa define)
   tapdem_force_object(${isa} force_${isa} 1 ${ARGN} -funroll-loops)

@@ -18,9 +18,10 @@ inline index_t reduce_partials(index_t n, index_t piles) { return piles * reduce
 // also returned), as three device loops: each chunk's sum, a serial scan of the chunk sums, each
 // chunk's prefixes. On a GPU one thread walking a million cells takes longer than hundreds of
 // steps. Integer sums are exact, so the result is the serial scan's for any thread count. `out`
-// may be `in`; partial: [scan_partials(n)] scratch.
+// may be `in`; partial: [scan_partials(n)] scratch, one chunk sum per kScanChunk entries (at least
+// one, so that the buffer is never empty and has a device address to map).
 inline constexpr index_t kScanChunk = 1024;
-inline index_t scan_partials(index_t n) { return (n + kScanChunk - 1) / kScanChunk + 1; }
+inline index_t scan_partials(index_t n) { return n > 0 ? (n + kScanChunk - 1) / kScanChunk : 1; }
 index_t exclusive_scan(const index_t* in, index_t* out, index_t n, index_t* partial, bool on_device);
 
 // Energies per grain label. Label -1 (or >= n_labels) is not counted.

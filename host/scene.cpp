@@ -69,7 +69,7 @@ const std::vector<TableKeys>& schema() {
       {"analysis", {"layers", "z_min", "z_max", "wall_band"}},
       {"engine",
        {"dt", "dt_override", "skin", "liggghts_tangential", "energy_ledger", "reorder_every",
-        "guard_every", "guard_max_overlap", "guard_speed_factor", "use_device"}},
+        "balance_threads", "guard_every", "guard_max_overlap", "guard_speed_factor", "use_device"}},
   };
   return s;
 }
@@ -836,6 +836,7 @@ Scene read_scene(const toml::table& root, const std::string& source_name) {
   s.liggghts_tangential = en.boolean("liggghts_tangential", false);
   s.energy_ledger = en.boolean("energy_ledger", false);
   s.reorder_every = static_cast<int>(en.integer("reorder_every", 10, 0, big));
+  s.balance_threads = en.boolean("balance_threads", true);
   s.guard_every = static_cast<int>(en.integer("guard_every", 200, 0, big));
   s.guard_max_overlap = en.number("guard_max_overlap", 0.25, [](double v) { return v > 0 && v <= 1; },
                                   "in (0, 1] (overlap / radius)");
@@ -1073,6 +1074,7 @@ std::string effective_scene_toml(const Scene& s) {
   w.boolean("liggghts_tangential", s.liggghts_tangential);
   w.boolean("energy_ledger", s.energy_ledger);
   w.integer("reorder_every", s.reorder_every);
+  w.boolean("balance_threads", s.balance_threads);
   w.integer("guard_every", s.guard_every);
   w.real("guard_max_overlap", s.guard_max_overlap);
   w.real("guard_speed_factor", s.guard_speed_factor);
@@ -1187,6 +1189,7 @@ EngineConfig engine_config(const Scene& s) {
   // (System::label_energies), nothing the CLI writes reads the per-grain work, and it costs 5 % of
   // every step.
   c.tally = s.energy_ledger;
+  c.balance_threads = s.balance_threads;
   c.use_device = s.use_device;
   return c;
 }

@@ -100,6 +100,7 @@ struct Scene {
   double skin = 0;  // 0: a tenth of the largest diameter (kDefaultSkinOfDiameter)
   bool liggghts_tangential = false;
   bool energy_ledger = false;  // the engine's per-grain contact and wall work (EngineConfig::tally)
+  bool balance_threads = true;  // move the host threads' cuts by their busy times (EngineConfig)
   int reorder_every = 10;
   int guard_every = 200;
   double guard_max_overlap = 0.25;

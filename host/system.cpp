@@ -9,6 +9,7 @@
 #include <unordered_map>
 
 #include "host/errors.hpp"
+#include "kernels/balance.hpp"
 
 namespace tapdem {
 
@@ -770,13 +771,42 @@ PairView System::force_pairview(std::int64_t touching) {
   const bool sparse = sparse_forces(touching);
   PairView v = pairview();
   if (sparse) v.hot = hot_.data();
+#if !TAPDEM_OFFLOAD
+  // The threads' ranges, balanced by their busy times (balance.hpp); a new pile or thread count
+  // starts again from the even split.
+  const int threads = omp_get_max_threads();
+  if (cfg_.balance_threads && threads > 1 && g_host_parallel) {
+    const auto len = static_cast<std::size_t>(threads) + 1;
+    if (split_.size() != len || split_.back() != n_) {
+      split_.resize(len);
+      even_split(n_, threads, split_.data());
+      busy_.assign(static_cast<std::size_t>(threads), 0.0);
+      busy_calls_ = 0;
+    }
+    v.split = split_.data();
+    v.split_threads = threads;
+    v.busy = busy_.data();
+  }
+#endif
   return v;
+}
+
+// Enough calls that a thread's busy time is not one preemption, few enough to follow a tap's
+// phases (a few dozen milliseconds of a 10,000-grain pile).
+constexpr int kBalanceCalls = 64;
+
+void System::balance_threads() {
+  if (busy_.empty() || ++busy_calls_ < kBalanceCalls) return;
+  balance_split(n_, static_cast<int>(busy_.size()), busy_.data(), split_.data());
+  std::fill(busy_.begin(), busy_.end(), 0.0);
+  busy_calls_ = 0;
 }
 
 void System::compute_forces() {
   enter();
   contact_forces(feat_, pview(), nview(cur_), force_pairview(contact_count()), wview(), box_, fprm_,
                  fwall_z_.data(), nullptr, on_device_);
+  balance_threads();
 }
 
 void System::forces_and_kick(const IntegrateParams& prm) { forces_and_kick(prm, contact_count(), nullptr); }
@@ -786,6 +816,7 @@ void System::forces_and_kick(const IntegrateParams& prm, std::int64_t touching, 
   SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}, first};
   contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
                  fwall_z_.data(), &kick, on_device_);
+  balance_threads();
 }
 
 void System::step() {

@@ -63,6 +63,7 @@ struct EngineConfig {
   bool use_device = true;           // run on the GPU when the build and the machine have one
   int initial_stride = 16;          // neighbor slots per grain (grows on overflow)
   int parallel_min_grains = 2000;   // fewer grains: host loops run on one thread
+  bool balance_threads = true;      // the force kernel's thread ranges follow their busy times
 };
 
 struct EngineStats {
@@ -125,6 +126,8 @@ class System {
   const Features& features() const { return feat_; }
   const EngineConfig& config() const { return cfg_; }
   const EngineStats& stats() const { return stats_; }
+  // Where each host thread's grains begin in the force kernel, and n (empty: the even split).
+  const std::vector<index_t>& thread_split() const { return split_; }
   index_t size() const { return n_; }
   index_t stride() const { return stride_[cur_]; }
   bool on_device() const { return on_device_; }
@@ -200,6 +203,7 @@ class System {
   PairView force_pairview(std::int64_t touching);  // pairview() plus a sparse step's grain marks
   // forces_and_kick with the last call's contact count and, for a step, the fused first half.
   void forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first);
+  void balance_threads();  // after a force call: every so often, moves the threads' cuts
   void link_pair_scratch();
   void flush_pair_history();
   TallyView tview();
@@ -244,6 +248,11 @@ class System {
   std::vector<real> pack_;  // PairView::pack (with 64 bytes of slack for its alignment)
   index_t pack_rows_ = 0, pack_reach_ = -1;
   std::vector<index_t> contacts_;  // PairView::contacts, one per host thread
+  // The host threads' ranges in the force kernel (PairView::split), and their busy seconds
+  // (PairView::busy) over the last busy_calls_ calls, which balance_threads() weighs.
+  std::vector<index_t> split_;
+  std::vector<double> busy_;
+  int busy_calls_ = 0;
   std::vector<unsigned char> hot_;  // PairView::hot (vector instances only)
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
   std::vector<index_t> scan_partial_;  // the cell and pair scans' chunk sums (reduce.hpp)

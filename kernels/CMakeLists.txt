@@ -1,5 +1,5 @@
 # kernels: pure loops over SoA views (no I/O, no allocation), host threads or OpenMP target offload.
-add_library(tapdem_kernels STATIC neighbor.cpp forces.cpp forces_dispatch.cpp integrate.cpp reduce.cpp)
+add_library(tapdem_kernels STATIC neighbor.cpp forces.cpp forces_dispatch.cpp integrate.cpp reduce.cpp balance.cpp)
 target_include_directories(tapdem_kernels PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(tapdem_kernels PUBLIC ${TAPDEM_OFFLOAD_DEFINE} TAPDEM_REAL_TYPE=${TAPDEM_REAL} TAPDEM_ACCUM_TYPE=${TAPDEM_ACCUM_RESOLVED})
 target_link_libraries(tapdem_kernels PUBLIC OpenMP::OpenMP_CXX)

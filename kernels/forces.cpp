@@ -13,6 +13,7 @@
 #include <sched.h>
 
 #include <atomic>
+#include <chrono>
 #endif
 
 #ifndef TAPDEM_FORCE_NS
@@ -58,6 +59,29 @@ struct SpinBarrier {
       }
     }
   }
+};
+
+// A host thread's working time in one call (PairView::busy), its barrier waits left out. It adds to
+// the thread's entry when it goes out of scope, at the end of the thread's work.
+struct BusyClock {
+  using Clock = std::chrono::steady_clock;
+  double* out;
+  Clock::time_point since{};
+  double sum = 0;
+  explicit BusyClock(double* o) : out(o) { resume(); }
+  void resume() {
+    if (out != nullptr) since = Clock::now();
+  }
+  void pause() {
+    if (out != nullptr) sum += std::chrono::duration<double>(Clock::now() - since).count();
+  }
+  ~BusyClock() {
+    if (out == nullptr) return;
+    pause();
+    *out += sum;
+  }
+  BusyClock(const BusyClock&) = delete;
+  BusyClock& operator=(const BusyClock&) = delete;
 };
 #endif
 
@@ -375,12 +399,21 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     index_t g0 = 0, g1 = n, k0 = 0, k1 = np;
 #if !TAPDEM_OFFLOAD
     const auto threads = static_cast<unsigned>(omp_get_num_threads());
+    BusyClock clock(pv.busy != nullptr ? pv.busy + omp_get_thread_num() : nullptr);
     {
-      // The split of `schedule(static)`, which the engine's other host loops use as well.
       const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
-      const index_t q = n / nt, r = n % nt;
-      g0 = t * q + std::min(t, r);
-      g1 = g0 + q + (t < r ? 1 : 0);
+      // Every thread makes the same choice, so the ranges cover the grains once either way.
+      bool given = pv.split != nullptr && pv.split_threads == nt && pv.split[0] == 0 && pv.split[nt] == n;
+      for (index_t u = 0; given && u < nt; ++u) given = pv.split[u] <= pv.split[u + 1];
+      if (given) {
+        g0 = pv.split[t];
+        g1 = pv.split[t + 1];
+      } else {
+        // The split of `schedule(static)`, which the engine's other host loops use as well.
+        const index_t q = n / nt, r = n % nt;
+        g0 = t * q + std::min(t, r);
+        g1 = g0 + q + (t < r ? 1 : 0);
+      }
       // Pairs are numbered by owner, so a range of grains owns one run of the compact list.
       k0 = g0 < n ? pv.offset[g0] : np;
       k1 = g1 < n ? pv.offset[g1] : np;
@@ -395,7 +428,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       for (real cur = all.load(std::memory_order_relaxed);
            most > cur && !all.compare_exchange_weak(cur, most, std::memory_order_relaxed);) {
       }
+      clock.pause();
       barrier.wait(threads);  // every grain has moved, and `all` holds the maximum
+      clock.resume();
       go = !(all.load(std::memory_order_relaxed) > fused->rebuild_d2);
     }
     if (go) {
@@ -651,7 +686,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = static_cast<index_t>(touching);
 #endif
 #if !TAPDEM_OFFLOAD
+    clock.pause();
     barrier.wait(threads);
+    clock.resume();
 #endif
     {
       // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),

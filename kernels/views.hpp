@@ -65,6 +65,14 @@ struct PairView {
   // [threads] host only: each host thread writes how many of its pairs were in contact in this
   // call (entries of threads that did not run are left alone); nullptr: not reported.
   index_t* contacts = nullptr;
+  // [split_threads + 1] host only: host thread t takes the grains [split[t], split[t+1]) in every
+  // pass (balance.hpp moves the cuts towards equal busy times); nullptr, or another thread count or
+  // grain count than the call's: the even split of `schedule(static)`. Results never depend on it.
+  const index_t* split = nullptr;
+  index_t split_threads = 0;
+  // [threads] host only: each host thread adds the seconds it spent working in this call, the
+  // barriers' waits left out; nullptr: not timed.
+  double* busy = nullptr;
 };
 
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.

@@ -215,8 +215,11 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
 // the force call (fused = false), or inside the force call (FirstHalf) with the given limit on the
 // squared displacement. Returns every grain's x, v, w, f, t, then each pair's results and history;
 // *moved2: the largest squared displacement either way.
+// split: the threads' ranges (PairView::split; nullptr: the even split); busy, contacts: where the
+// threads' busy times and contact counts go (PairView::busy, PairView::contacts).
 std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, int threads,
-                           bool fused, real limit, real* moved2) {
+                           bool fused, real limit, real* moved2, const index_t* split = nullptr,
+                           double* busy = nullptr, index_t* contacts = nullptr) {
   EXPECT_TRUE(set_force_isa(isa));
   const int before = omp_get_max_threads();
   omp_set_num_threads(threads);
@@ -251,6 +254,10 @@ std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, 
   ip.gz = -9.81;
   PairView pv = s.view(res, force_isa_vector(isa) ? pack_aligned(pack.data()) : nullptr,
                        force_isa_vector(isa) ? 256 : 0);
+  pv.split = split;
+  pv.split_threads = threads;
+  pv.busy = busy;
+  pv.contacts = contacts;
   FirstHalf first{ip, limit};
   SecondHalf kick{ip, TallyView{}, fused ? &first : nullptr};
   if (!fused) *moved2 = integrate_first_half(p, ip, false);
@@ -304,6 +311,50 @@ TEST(Forces, FusedFirstHalfGivesTheSeparateStepsBits) {
       EXPECT_EQ(m_over, m_sep) << what;
       EXPECT_EQ(moved_differ, 0u) << what;
       EXPECT_EQ(forces_kept, 6 * n) << what;
+    }
+  }
+  set_force_isa(before);
+}
+
+// Which host thread takes which grains (PairView::split) changes no bit of a step: uneven ranges,
+// empty ones and the even split, on three threads, for every instance; each thread with grains
+// reports a busy time (PairView::busy), and a split that does not fit the call is not used.
+TEST(Forces, AnySplitOfTheThreadsGivesTheSameBits) {
+  const ForceIsa before = force_isa();
+  std::vector<ForceIsa> isas = vector_isas();
+  isas.insert(isas.begin(), ForceIsa::base);
+  const Pile s(false, 29);
+  const index_t n = s.n;
+  std::mt19937_64 gen(7);
+  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
+  std::vector<real> last(6 * static_cast<std::size_t>(n));
+  for (std::size_t k = 0; k < last.size(); ++k)
+    last[k] = static_cast<real>(k < 3 * static_cast<std::size_t>(n) ? force(gen) : torque(gen));
+  const std::vector<std::vector<index_t>> splits = {
+      {0, 64, 300, n}, {0, 0, n, n}, {0, n - 29, n - 28, n}, {0, 500, 100, n} /* not ascending */};
+  for (const ForceIsa isa : isas) {
+    real m = 0;
+    const auto even = one_step(s, last, isa, 3, true, real(1), &m);
+    for (const auto& split : splits) {
+      std::vector<double> busy(3, 0.0);
+      std::vector<index_t> touching(3, 0);
+      const auto b = one_step(s, last, isa, 3, true, real(1), &m, split.data(), busy.data(), touching.data());
+      std::size_t differ = 0;
+      for (std::size_t k = 0; k < even.size(); ++k) differ += even[k] != b[k];
+      const std::string what = std::string(force_isa_name(isa)) + ", split " + std::to_string(split[1]) +
+                               "/" + std::to_string(split[2]);
+      std::cout << "[forces] " << what << ": " << differ << " of " << even.size()
+                << " values differ from the even split (tolerance 0); busy " << busy[0] << ", " << busy[1]
+                << ", " << busy[2] << " s\n";
+      EXPECT_EQ(differ, 0u) << what;
+      // Only a thread with grains does work worth a clock; the bad split falls back to the even one.
+      const bool used = split[1] <= split[2];
+      for (int t = 0; t < 3; ++t) {
+        if (!used || split[t + 1] > split[t]) EXPECT_GT(busy[t], 0.0) << what << ", thread " << t;
+        // A thread without grains owns no pairs, so it counts no contacts: the split was used.
+        if (used && split[t + 1] == split[t]) EXPECT_EQ(touching[t], 0) << what << ", thread " << t;
+        if (used && split[t + 1] > split[t] + 100) EXPECT_GT(touching[t], 0) << what << ", thread " << t;
+      }
     }
   }
   set_force_isa(before);

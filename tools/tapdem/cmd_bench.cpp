@@ -146,6 +146,7 @@ std::string cache_key(const Scene& scene, std::uint64_t seed) {
   // (tests/host/test_engine.cpp), so piles poured with any of them are the same pile.
   s.skin = 0;
   s.reorder_every = Scene{}.reorder_every;
+  s.balance_threads = Scene{}.balance_threads;  // which thread takes which grains: no bit changes
   s.settle = Scene{}.settle;  // the taps' criterion; the pour has its own ([pour.settle])
   std::ostringstream k;
   k << kCacheFormat << "\ntapdem " << TAPDEM_VERSION << "\nsizeof(real) " << sizeof(real) << "\nseed " << seed
@@ -469,6 +470,7 @@ int bench(const Options& o) {
     steady.steps = sys->stats().steps - s0;
     steady.rebuilds = sys->stats().rebuilds - r0;
   }
+  const std::vector<index_t> split = sys->thread_split();  // after the steady steps
   const double pairs_per_grain = static_cast<double>(sys->pair_count()) / static_cast<double>(n);
   // Pairs in contact at the last timed step, per grain (half the mean coordination number).
   const std::int64_t contacts = sys->contact_count();
@@ -532,6 +534,11 @@ int bench(const Options& o) {
     j += ", \"skin\": " + json_number(skin);
     j += ", \"threads\": " + std::to_string(threads);
     j += ", \"threads_used\": " + std::to_string(threads_used);
+    if (!split.empty()) {
+      j += ", \"thread_split\": [";
+      for (std::size_t t = 0; t < split.size(); ++t) j += (t ? ", " : "") + std::to_string(split[t]);
+      j += "]";
+    }
     j += ", \"device\": " + json_string(device ? "gpu" : "host");
     j += ", \"real\": " + json_string(real_name);
     j += ", \"force_isa\": " + json_string(device ? "device" : force_isa_name(force_isa()));

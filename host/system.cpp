@@ -299,8 +299,10 @@ void System::push_to_device() {
     for (auto* v : {&nl_count_[cur_], &nl_index_[cur_], &nl_pid_[cur_]}) dev_to_device(*v);
     for (auto* v : {&nl_xi_x_[cur_], &nl_xi_y_[cur_], &nl_xi_z_[cur_]}) dev_to_device(*v);
   }
-  // The host may have rewritten the slots' histories: the pairs take them up again.
+  // The host may have rewritten the slots' histories: the pairs take them up again, so a pair
+  // out of contact need no longer hold a zero one (PairView::live).
   if (!pair_xi_x_.empty()) pair_history_from_slots(nview(cur_), pairview(), on_device_);
+  live_known_ = false;
 }
 
 // The pairs hold the current histories between rebuilds; the slots get them back for a rebuild or
@@ -324,6 +326,7 @@ std::size_t System::buffer_bytes() const {
                         &pair_second_, &pair_slot_})
     add(*v);
   add(hot_);
+  add(live_);
   for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
                         &reduce_partial_, &label_partial_})
     add(*v);
@@ -563,6 +566,7 @@ void System::link_pair_scratch() {
     pack_rows_ = pack ? kPackRowsPerThread * threads : 0;
     pack_.assign(pack ? pack_reals(threads) : 0, 0);
     hot_.assign(pack ? static_cast<std::size_t>(n_) : 0, 0);
+    live_.assign(pack ? pairs : 0, 0);
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);
@@ -578,6 +582,7 @@ void System::link_pair_scratch() {
                          " unmatched slots of one grain, " + std::to_string(np) + " pairs in " +
                          std::to_string(slots) + " slots): internal error, please report");
   npairs_ = np;
+  live_known_ = false;  // new pair numbers
   if (torque) pair_history_from_slots(nview(cur_), pairview(), on_device_);
   if (!pack_.empty()) {
     // How far apart in memory a pair's grains lie, so the force kernel tests its rows' reach
@@ -771,6 +776,12 @@ PairView System::force_pairview(std::int64_t touching) {
   const bool sparse = sparse_forces(touching);
   PairView v = pairview();
   if (sparse) v.hot = hot_.data();
+  if (!live_.empty()) {
+    v.live = live_.data();
+    v.live_known = sparse && live_known_;
+    // Only a sparse call of a vector instance leaves the entries exact (PairView::live).
+    live_known_ = sparse && force_isa_vector(force_isa());
+  }
 #if !TAPDEM_OFFLOAD
   // The threads' ranges, balanced by their busy times (balance.hpp); a new pile or thread count
   // starts again from the even split.

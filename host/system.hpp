@@ -254,6 +254,8 @@ class System {
   std::vector<double> busy_;
   int busy_calls_ = 0;
   std::vector<unsigned char> hot_;  // PairView::hot (vector instances only)
+  std::vector<unsigned char> live_;  // PairView::live (with hot_)
+  bool live_known_ = false;          // PairView::live_known for the next call
   std::vector<index_t> cell_key_, cell_count_, cell_start_, cell_sorted_;
   std::vector<index_t> scan_partial_;  // the cell and pair scans' chunk sums (reduce.hpp)
   std::vector<real> scratch_real_;

@@ -29,6 +29,10 @@ using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots 
 // engine switches host parallelism off for small systems (results do not depend on it).
 inline bool g_host_parallel = true;
 
+// For the contact law's helpers, which every force loop must inline to vectorise: GCC's budget
+// otherwise drops them once a kernel holds more than one loop over the law.
+#define TAPDEM_ALWAYS_INLINE inline __attribute__((always_inline))
+
 }  // namespace tapdem
 
 #define TAPDEM_STR_(x) #x

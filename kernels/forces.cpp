@@ -133,6 +133,60 @@ inline PairInput pair_input(index_t i, index_t j, const real* x, const real* y, 
   return in;
 }
 
+// One pair's results from its inputs, r2 = |dx|^2 and whether it touches (on): the force on the
+// first grain and n x F_t, zeros when it does not touch, and its new tangential history (zero too
+// then). xi: the pair's history before the step. Every choice is a select (hertz_mindlin with
+// Branchless), so a loop of these vectorises; the scalar build calls it only for touching pairs.
+struct PairOut {
+  real fx, fy, fz, cx, cy, cz, hx, hy, hz;
+};
+template <TangentialMode Mode, bool Poly, bool Branchless>
+TAPDEM_ALWAYS_INLINE PairOut pair_law(const PairInput& in, real r2, bool on, real xix, real xiy, real xiz,
+                        const PairParams& gg, real dt, real mono_rstar, real mono_mstar) {
+  constexpr bool kFriction = Mode != TangentialMode::none;
+  const real dx = in.dx, dy = in.dy, dz = in.dz, rsum = in.rsum;
+  const real r = std::sqrt(r2);
+  real inv_r, r_star, m_star;
+  if constexpr (Poly) {
+    // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
+    const real b = in.b;
+    const real inv = real(1) / (r * rsum * b);
+    inv_r = rsum * b * inv;
+    r_star = in.rprod * r * b * inv;
+    m_star = r * rsum * inv;
+  } else {
+    inv_r = real(1) / r;
+    r_star = mono_rstar;
+    m_star = mono_mstar;
+  }
+  const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
+  const real delta = rsum - r;
+  real ux = in.ux, uy = in.uy, uz = in.uz;
+  if constexpr (kFriction) {
+    // Contact-point velocity: (r_i w_i + r_j w_j) x n.
+    const real ax = in.ax, ay = in.ay, az = in.az;
+    ux -= ay * nz - az * ny;
+    uy -= az * nx - ax * nz;
+    uz -= ax * ny - ay * nx;
+  }
+  const ContactResult c = hertz_mindlin<Mode, Branchless>(gg, delta, r_star, m_star, nx, ny, nz, ux,
+                                                          uy, uz, xix, xiy, xiz, dt);
+  PairOut o;
+  o.fx = on ? c.fn * nx + c.ftx : real(0);
+  o.fy = on ? c.fn * ny + c.fty : real(0);
+  o.fz = on ? c.fn * nz + c.ftz : real(0);
+  o.cx = o.cy = o.cz = o.hx = o.hy = o.hz = real(0);
+  if constexpr (kFriction) {
+    o.hx = on ? xix : real(0);
+    o.hy = on ? xiy : real(0);
+    o.hz = on ? xiz : real(0);
+    o.cx = on ? ny * c.ftz - nz * c.fty : real(0);
+    o.cy = on ? nz * c.ftx - nx * c.ftz : real(0);
+    o.cz = on ? nx * c.fty - ny * c.ftx : real(0);
+  }
+  return o;
+}
+
 // The vector instance reads its pairs' inputs from a staging block, so the law's loop loads them
 // contiguously: an 8-wide gather costs more than eight scalar loads on the CPUs measured
 // (docs/performance.md).
@@ -334,6 +388,118 @@ struct WallStage {
   index_t l[kStage];
 };
 
+// Pass 1 of a sparse call of the vector instance (PairView::hot: few pairs touch, a pile in
+// flight) over the pairs [k0, k1): each pair's distance first, from the arrays, then the law only
+// for the pairs that touch, staged into a block's first places, and zeros for the others unless
+// they are known to hold zeros (PairView::live). The same test on the same values as the staged
+// loop's, so the same bits. Marks the grains of every touching pair; returns how many touch. A
+// function of its own, so that the dense loop is compiled as it is without it.
+template <TangentialMode Mode, bool Poly>
+[[gnu::noinline]] index_t sparse_pairs(index_t k0, index_t k1, const ParticleView& p, const PairView& pv,
+                                       const ForceParams& prm) {
+  constexpr bool kFriction = Mode != TangentialMode::none;
+  const real *x = p.x, *y = p.y, *z = p.z, *rad = p.radius;
+  const index_t *first = pv.first, *second = pv.second;
+  real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
+  real *hx = pv.xi_x, *hy = pv.xi_y, *hz = pv.xi_z;
+  unsigned char *hot = pv.hot, *live = pv.live;
+  const bool known = live != nullptr && pv.live_known;
+  const PairParams gg = prm.grain;
+  const real dt = prm.dt, mono_r = prm.mono_radius;
+  const real mono_rstar = mono_r * real(0.5), mono_mstar = prm.mono_mass * real(0.5);
+  index_t touching = 0;
+  for (index_t kb = k0; kb < k1; kb += kStage) {
+    const index_t ke = std::min<index_t>(kb + kStage, k1);
+    index_t touch[kStage], clear[kStage];
+    index_t m = 0, mc = 0;
+    for (index_t k = kb; k < ke; ++k) {
+      const index_t i = first[k], j = second[k];
+      const real dx = x[i] - x[j], dy = y[i] - y[j], dz = z[i] - z[j];
+      const real rs = Poly ? rad[i] + rad[j] : mono_r + mono_r;
+      const bool on = dx * dx + dy * dy + dz * dz < rs * rs;
+      touch[m] = k;
+      m += on ? 1 : 0;
+      // Out of contact, and not known to be cleared.
+      clear[mc] = k;
+      mc += !on && (!known || live[k] != 0) ? 1 : 0;
+    }
+    PairStage st;
+    alignas(64) real sx[kStage], sy[kStage], sz[kStage];
+    for (index_t l = 0; l < m; ++l) {
+      // Scalar on purpose: the empty asm keeps GCC from vectorising this with gathers.
+      asm volatile("");
+      const index_t k = touch[l];
+      const PairInput in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, p.vx, p.vy, p.vz,
+                                                       p.wx, p.wy, p.wz, rad, p.inv_mass, mono_r);
+      st.dx[l] = in.dx;
+      st.dy[l] = in.dy;
+      st.dz[l] = in.dz;
+      st.rsum[l] = in.rsum;
+      st.rprod[l] = in.rprod;
+      st.b[l] = in.b;
+      st.ux[l] = in.ux;
+      st.uy[l] = in.uy;
+      st.uz[l] = in.uz;
+      st.ax[l] = in.ax;
+      st.ay[l] = in.ay;
+      st.az[l] = in.az;
+      if constexpr (kFriction) {
+        sx[l] = hx[k];
+        sy[l] = hy[k];
+        sz[l] = hz[k];
+      }
+    }
+    for (index_t l = 0; l < mc; ++l) {
+      const index_t k = clear[l];
+      pfx[k] = pfy[k] = pfz[k] = real(0);
+      if constexpr (kFriction) pcx[k] = pcy[k] = pcz[k] = hx[k] = hy[k] = hz[k] = real(0);
+    }
+    if (live != nullptr) {
+      for (index_t l = 0; l < mc; ++l) live[clear[l]] = 0;
+      for (index_t l = 0; l < m; ++l) live[touch[l]] = 1;
+    }
+#pragma omp simd
+    for (index_t l = 0; l < m; ++l) {
+      PairInput in;
+      in.dx = st.dx[l];
+      in.dy = st.dy[l];
+      in.dz = st.dz[l];
+      in.rsum = Poly ? st.rsum[l] : mono_r + mono_r;
+      in.rprod = st.rprod[l];
+      in.b = st.b[l];
+      in.ux = st.ux[l];
+      in.uy = st.uy[l];
+      in.uz = st.uz[l];
+      in.ax = st.ax[l];
+      in.ay = st.ay[l];
+      in.az = st.az[l];
+      const real r2 = in.dx * in.dx + in.dy * in.dy + in.dz * in.dz;
+      const PairOut o = pair_law<Mode, Poly, true>(in, r2, true, kFriction ? sx[l] : real(0),
+                                                   kFriction ? sy[l] : real(0), kFriction ? sz[l] : real(0),
+                                                   gg, dt, mono_rstar, mono_mstar);
+      const index_t k = touch[l];
+      pfx[k] = o.fx;
+      pfy[k] = o.fy;
+      pfz[k] = o.fz;
+      if constexpr (kFriction) {
+        hx[k] = o.hx;
+        hy[k] = o.hy;
+        hz[k] = o.hz;
+        pcx[k] = o.cx;
+        pcy[k] = o.cy;
+        pcz[k] = o.cz;
+      }
+    }
+    for (index_t l = 0; l < m; ++l) {
+      // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
+      __atomic_store_n(hot + first[touch[l]], static_cast<unsigned char>(1), __ATOMIC_RELAXED);
+      __atomic_store_n(hot + second[touch[l]], static_cast<unsigned char>(1), __ATOMIC_RELAXED);
+    }
+    touching += m;
+  }
+  return touching;
+}
+
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched, bool Tally>
 void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const PairView& pv,
                          const WallHistoryView& wh, const ContainerState& box,
@@ -464,8 +630,16 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       // Pass 1: every pair once, over the compact list. A pair out of contact gets zero results
       // (and a broken contact forgets its tangential spring): the scalar build skips its law, the
       // vector build evaluates it like the others and selects the zeros, so its loop has no
-      // branches and vectorises.
-      for (index_t kb = k0; kb < k1; kb += kVector ? kStage : k1 - k0) {
+      // branches and vectorises, except in a sparse call (sparse_pairs).
+
+      index_t dense_end = k1;
+      if constexpr (kVector) {
+        if (hot != nullptr) {
+          touching = sparse_pairs<Mode, Poly>(k0, k1, p, pv, prm);
+          dense_end = k0;
+        }
+      }
+      for (index_t kb = k0; kb < dense_end; kb += kVector ? kStage : k1 - k0) {
         const index_t ke = kVector ? std::min<index_t>(kb + kStage, k1) : k1;
         [[maybe_unused]] PairStage st;
         if constexpr (kVector) {
@@ -619,67 +793,23 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             ++block_touching;
 #endif
           }
-          const real r = std::sqrt(r2);
-          real inv_r, r_star, m_star;
-          if constexpr (Poly) {
-            // One division serves 1/r, R* = r_i r_j / (r_i + r_j) and m* = 1 / (1/m_i + 1/m_j).
-            const real b = in.b;
-            const real inv = real(1) / (r * rsum * b);
-            inv_r = rsum * b * inv;
-            r_star = in.rprod * r * b * inv;
-            m_star = r * rsum * inv;
-          } else {
-            inv_r = real(1) / r;
-            r_star = mono_rstar;
-            m_star = mono_mstar;
-          }
-          const real nx = dx * inv_r, ny = dy * inv_r, nz = dz * inv_r;
-          const real delta = rsum - r;
-          real ux = in.ux, uy = in.uy, uz = in.uz;
-          real xix = 0, xiy = 0, xiz = 0;
+          const PairOut o = pair_law<Mode, Poly, kVector>(
+              in, r2, on, kFriction ? hx[k] : real(0), kFriction ? hy[k] : real(0),
+              kFriction ? hz[k] : real(0), gg, dt, mono_rstar, mono_mstar);
+          pfx[k] = o.fx;
+          pfy[k] = o.fy;
+          pfz[k] = o.fz;
           if constexpr (kFriction) {
-            // Contact-point velocity: (r_i w_i + r_j w_j) x n.
-            const real ax = in.ax, ay = in.ay, az = in.az;
-            ux -= ay * nz - az * ny;
-            uy -= az * nx - ax * nz;
-            uz -= ax * ny - ay * nx;
-            xix = hx[k];
-            xiy = hy[k];
-            xiz = hz[k];
-          }
-          const ContactResult c = hertz_mindlin<Mode, kVector>(gg, delta, r_star, m_star, nx, ny,
-                                                               nz, ux, uy, uz, xix, xiy, xiz, dt);
-          pfx[k] = on ? c.fn * nx + c.ftx : real(0);
-          pfy[k] = on ? c.fn * ny + c.fty : real(0);
-          pfz[k] = on ? c.fn * nz + c.ftz : real(0);
-          if constexpr (kFriction) {
-            hx[k] = on ? xix : real(0);
-            hy[k] = on ? xiy : real(0);
-            hz[k] = on ? xiz : real(0);
-            pcx[k] = on ? ny * c.ftz - nz * c.fty : real(0);
-            pcy[k] = on ? nz * c.ftx - nx * c.ftz : real(0);
-            pcz[k] = on ? nx * c.fty - ny * c.ftx : real(0);
+            hx[k] = o.hx;
+            hy[k] = o.hy;
+            hz[k] = o.hz;
+            pcx[k] = o.cx;
+            pcy[k] = o.cy;
+            pcz[k] = o.cz;
           }
           if constexpr (kVector) block_touching += on ? 1 : 0;
         }
         touching += block_touching;
-        if constexpr (kVector) {
-          // With few contacts (PairView::hot), both grains of every touching pair are marked, by
-          // the law's own test on the staged inputs, so that pass 2 skips the pair sums of the
-          // others: all their pairs' results are +0, which leaves a sum that starts at +0 as it
-          // is, bit for bit.
-          if (hot != nullptr && block_touching > 0) {
-            for (index_t k = kb; k < ke; ++k) {
-              const index_t l = k - kb;
-              const real rs = Poly ? st.rsum[l] : mono_r + mono_r;
-              if (st.dx[l] * st.dx[l] + st.dy[l] * st.dy[l] + st.dz[l] * st.dz[l] < rs * rs) {
-                // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
-                __atomic_store_n(hot + first[k], static_cast<unsigned char>(1), __ATOMIC_RELAXED);
-                __atomic_store_n(hot + second[k], static_cast<unsigned char>(1), __ATOMIC_RELAXED);
-              }
-            }
-          }
-        }
       }
     }
 #if !TAPDEM_OFFLOAD

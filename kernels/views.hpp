@@ -62,6 +62,12 @@ struct PairView {
   // [n] host only, all 0 between calls: given when few pairs touch (a pile in flight), the vector
   // instances mark the grains in contact and skip the pair sums of the others; nullptr: no marks.
   unsigned char* hot = nullptr;
+  // [npairs] host only: a sparse call of a vector instance (hot given) sets each pair's entry to
+  // whether it touches. With live_known (the call before was such a call, on the same list), the
+  // pairs whose entry is 0 hold zero results and history, so it need not clear them again;
+  // otherwise, or with nullptr, it clears every pair out of contact.
+  unsigned char* live = nullptr;
+  bool live_known = false;
   // [threads] host only: each host thread writes how many of its pairs were in contact in this
   // call (entries of threads that did not run are left alone); nullptr: not reported.
   index_t* contacts = nullptr;

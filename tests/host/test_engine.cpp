@@ -258,16 +258,17 @@ TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
   }
 }
 
-// A vector instance skips the pair sums of the grains with no contact on steps where under a fifth
-// of the listed pairs touch (PairView::hot). A lattice dropped with gaps between its grains falls
-// through such steps and lands into dense ones; every vector instance must give the scalar loop's
-// bits on both, and the pile must have gone through both kinds (the scalar loop is lent the marks
-// too and leaves them alone).
+// On steps where under a fifth of the listed pairs touch (PairView::hot), a vector instance
+// evaluates only the touching pairs' law, clears only the pairs that may hold results
+// (PairView::live) and skips the pair sums of the grains with no contact. A lattice dropped with
+// gaps between its grains falls through such steps and lands into dense ones; every vector
+// instance must give the scalar loop's bits on both, for each tangential law, and the pile must
+// have gone through both kinds (the scalar loop is lent the marks too and leaves them alone).
 constexpr int kDropSteps = 20000;
-std::vector<double> run_drop_isa(ForceIsa isa, int& sparse_steps, int& dense_steps) {
+std::vector<double> run_drop_isa(ForceIsa isa, double mu, bool liggghts, int& sparse_steps, int& dense_steps) {
   const ForceIsa before = force_isa();
   EXPECT_TRUE(set_force_isa(isa));
-  const EngineConfig c = isa_config(0.5, true);
+  const EngineConfig c = isa_config(mu, liggghts);
   System s(c, isa_lattice(c));
   sparse_steps = dense_steps = 0;
   for (int k = 0; k < kDropSteps; ++k) {
@@ -281,21 +282,26 @@ std::vector<double> run_drop_isa(ForceIsa isa, int& sparse_steps, int& dense_ste
 TEST(Engine, SparseStepsGiveTheScalarLoopsBits) {
   const auto isas = vector_isas();
   if (isas.empty()) GTEST_SKIP() << "no AVX-512 or AVX2 on this CPU or build";
-  int sparse = 0, dense = 0;
-  const auto a = run_drop_isa(ForceIsa::base, sparse, dense);
-  for (const ForceIsa isa : isas) {
-    int sv = 0, dv = 0;
-    const auto b = run_drop_isa(isa, sv, dv);
-    ASSERT_EQ(a.size(), b.size());
-    std::size_t differ = 0;
-    for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
-    std::cout << "[engine] dropped lattice, base vs " << force_isa_name(isa) << ": " << sv
-              << " sparse and " << dv << " dense steps of " << kDropSteps << "; " << differ << " of " << a.size()
-              << " values differ (tolerance 0, bitwise)\n";
-    EXPECT_EQ(differ, 0u) << force_isa_name(isa);
-    EXPECT_EQ(sv, sparse);
-    EXPECT_GT(sv, 100) << "the drop never ran a sparse step: the test no longer covers the marks";
-    EXPECT_GT(dv, 100) << "the pile never landed: the test no longer covers dense steps";
+  struct Law { const char* name; double mu; bool liggghts; };
+  for (const Law law : {Law{"liggghts", 0.5, true}, Law{"capped", 0.5, false}, Law{"frictionless", 0.0, false}}) {
+    int sparse = 0, dense = 0;
+    const auto a = run_drop_isa(ForceIsa::base, law.mu, law.liggghts, sparse, dense);
+    for (const ForceIsa isa : isas) {
+      int sv = 0, dv = 0;
+      const auto b = run_drop_isa(isa, law.mu, law.liggghts, sv, dv);
+      ASSERT_EQ(a.size(), b.size());
+      std::size_t differ = 0;
+      for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+      const std::string what = std::string(law.name) + ", " + force_isa_name(isa);
+      std::cout << "[engine] dropped lattice, " << law.name << " law, base vs " << force_isa_name(isa) << ": " << sv
+                << " sparse and " << dv << " dense steps of " << kDropSteps << "; " << differ << " of " << a.size()
+                << " values differ (tolerance 0, bitwise)\n";
+      EXPECT_EQ(differ, 0u) << what;
+      EXPECT_EQ(sv, sparse) << what;
+      EXPECT_GT(sv, 100) << what << ": the drop never ran a sparse step: the test no longer covers the marks";
+      // Without friction the landed lattice spreads out: under a fifth of its pairs touch at any step.
+      if (law.mu > 0) EXPECT_GT(dv, 100) << what << ": the pile never landed: the test no longer covers dense steps";
+    }
   }
 }
 

@@ -320,6 +320,9 @@ TEST(Forces, FusedFirstHalfGivesTheSeparateStepsBits) {
 // empty ones and the even split, on three threads, for every instance; each thread with grains
 // reports a busy time (PairView::busy), and a split that does not fit the call is not used.
 TEST(Forces, AnySplitOfTheThreadsGivesTheSameBits) {
+#if TAPDEM_OFFLOAD
+  GTEST_SKIP() << "the offload build runs each pass as one device loop: it has no host threads to split";
+#endif
   const ForceIsa before = force_isa();
   std::vector<ForceIsa> isas = vector_isas();
   isas.insert(isas.begin(), ForceIsa::base);

@@ -187,6 +187,23 @@ TAPDEM_ALWAYS_INLINE PairOut pair_law(const PairInput& in, real r2, bool on, rea
   return o;
 }
 
+// Pair k's results and new history into the pair buffers (PairView's fx ... xi_z).
+template <bool Friction>
+TAPDEM_ALWAYS_INLINE void store_pair(index_t k, const PairOut& o, real* fx, real* fy, real* fz, real* cx,
+                                     real* cy, real* cz, real* hx, real* hy, real* hz) {
+  fx[k] = o.fx;
+  fy[k] = o.fy;
+  fz[k] = o.fz;
+  if constexpr (Friction) {
+    hx[k] = o.hx;
+    hy[k] = o.hy;
+    hz[k] = o.hz;
+    cx[k] = o.cx;
+    cy[k] = o.cy;
+    cz[k] = o.cz;
+  }
+}
+
 // The vector instance reads its pairs' inputs from a staging block, so the law's loop loads them
 // contiguously: an 8-wide gather costs more than eight scalar loads on the CPUs measured
 // (docs/performance.md).
@@ -195,6 +212,44 @@ struct PairStage {
   alignas(64) real dx[kStage], dy[kStage], dz[kStage], ux[kStage], uy[kStage], uz[kStage];
   alignas(64) real rsum[kStage], rprod[kStage], b[kStage], ax[kStage], ay[kStage], az[kStage];
 };
+
+// Pair l of a stage, written and read back: only the fields the scene's features use.
+template <bool Poly, bool Friction>
+inline void stage_pair(PairStage& st, index_t l, const PairInput& in) {
+  st.dx[l] = in.dx;
+  st.dy[l] = in.dy;
+  st.dz[l] = in.dz;
+  st.ux[l] = in.ux;
+  st.uy[l] = in.uy;
+  st.uz[l] = in.uz;
+  if constexpr (Poly) {
+    st.rsum[l] = in.rsum;
+    st.rprod[l] = in.rprod;
+    st.b[l] = in.b;
+  }
+  if constexpr (Friction) {
+    st.ax[l] = in.ax;
+    st.ay[l] = in.ay;
+    st.az[l] = in.az;
+  }
+}
+template <bool Poly, bool Friction>
+TAPDEM_ALWAYS_INLINE PairInput staged_pair(const PairStage& st, index_t l, real mono_r) {
+  PairInput in;
+  in.dx = st.dx[l];
+  in.dy = st.dy[l];
+  in.dz = st.dz[l];
+  in.rsum = Poly ? st.rsum[l] : mono_r + mono_r;
+  in.rprod = Poly ? st.rprod[l] : real(0);
+  in.b = Poly ? st.b[l] : real(0);
+  in.ux = st.ux[l];
+  in.uy = st.uy[l];
+  in.uz = st.uz[l];
+  in.ax = Friction ? st.ax[l] : real(0);
+  in.ay = Friction ? st.ay[l] : real(0);
+  in.az = Friction ? st.az[l] : real(0);
+  return in;
+}
 
 // With a pack buffer (PairView::pack), the staging reads each grain as three 4-wide rows,
 // [x y z r], [v 1/m], [w 0], and builds four pairs at a time with 4-wide arithmetic and a
@@ -431,18 +486,7 @@ template <TangentialMode Mode, bool Poly>
       const index_t k = touch[l];
       const PairInput in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, p.vx, p.vy, p.vz,
                                                        p.wx, p.wy, p.wz, rad, p.inv_mass, mono_r);
-      st.dx[l] = in.dx;
-      st.dy[l] = in.dy;
-      st.dz[l] = in.dz;
-      st.rsum[l] = in.rsum;
-      st.rprod[l] = in.rprod;
-      st.b[l] = in.b;
-      st.ux[l] = in.ux;
-      st.uy[l] = in.uy;
-      st.uz[l] = in.uz;
-      st.ax[l] = in.ax;
-      st.ay[l] = in.ay;
-      st.az[l] = in.az;
+      stage_pair<Poly, kFriction>(st, l, in);
       if constexpr (kFriction) {
         sx[l] = hx[k];
         sy[l] = hy[k];
@@ -460,35 +504,12 @@ template <TangentialMode Mode, bool Poly>
     }
 #pragma omp simd
     for (index_t l = 0; l < m; ++l) {
-      PairInput in;
-      in.dx = st.dx[l];
-      in.dy = st.dy[l];
-      in.dz = st.dz[l];
-      in.rsum = Poly ? st.rsum[l] : mono_r + mono_r;
-      in.rprod = st.rprod[l];
-      in.b = st.b[l];
-      in.ux = st.ux[l];
-      in.uy = st.uy[l];
-      in.uz = st.uz[l];
-      in.ax = st.ax[l];
-      in.ay = st.ay[l];
-      in.az = st.az[l];
+      const PairInput in = staged_pair<Poly, kFriction>(st, l, mono_r);
       const real r2 = in.dx * in.dx + in.dy * in.dy + in.dz * in.dz;
       const PairOut o = pair_law<Mode, Poly, true>(in, r2, true, kFriction ? sx[l] : real(0),
                                                    kFriction ? sy[l] : real(0), kFriction ? sz[l] : real(0),
                                                    gg, dt, mono_rstar, mono_mstar);
-      const index_t k = touch[l];
-      pfx[k] = o.fx;
-      pfy[k] = o.fy;
-      pfz[k] = o.fz;
-      if constexpr (kFriction) {
-        hx[k] = o.hx;
-        hy[k] = o.hy;
-        hz[k] = o.hz;
-        pcx[k] = o.cx;
-        pcy[k] = o.cy;
-        pcz[k] = o.cz;
-      }
+      store_pair<kFriction>(touch[l], o, pfx, pfy, pfz, pcx, pcy, pcz, hx, hy, hz);
     }
     for (index_t l = 0; l < m; ++l) {
       // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
@@ -649,23 +670,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             asm volatile("");
             const PairInput in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy,
                                                              vz, wx, wy, wz, rad, inv_mass, mono_r);
-            const index_t l = k - kb;
-            st.dx[l] = in.dx;
-            st.dy[l] = in.dy;
-            st.dz[l] = in.dz;
-            st.ux[l] = in.ux;
-            st.uy[l] = in.uy;
-            st.uz[l] = in.uz;
-            if constexpr (Poly) {
-              st.rsum[l] = in.rsum;
-              st.rprod[l] = in.rprod;
-              st.b[l] = in.b;
-            }
-            if constexpr (kFriction) {
-              st.ax[l] = in.ax;
-              st.ay[l] = in.ay;
-              st.az[l] = in.az;
-            }
+            stage_pair<Poly, kFriction>(st, k - kb, in);
           };
           index_t kr = kb;  // first pair left to the scalar staging
           if (ring != nullptr) {
@@ -760,19 +765,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         for (index_t k = kb; k < ke; ++k) {
           PairInput in;
           if constexpr (kVector) {
-            const index_t l = k - kb;
-            in.dx = st.dx[l];
-            in.dy = st.dy[l];
-            in.dz = st.dz[l];
-            in.rsum = Poly ? st.rsum[l] : mono_r + mono_r;
-            in.rprod = Poly ? st.rprod[l] : real(0);
-            in.b = Poly ? st.b[l] : real(0);
-            in.ux = st.ux[l];
-            in.uy = st.uy[l];
-            in.uz = st.uz[l];
-            in.ax = kFriction ? st.ax[l] : real(0);
-            in.ay = kFriction ? st.ay[l] : real(0);
-            in.az = kFriction ? st.az[l] : real(0);
+            in = staged_pair<Poly, kFriction>(st, k - kb, mono_r);
           } else {
             in = pair_input<Poly, kFriction>(first[k], second[k], x, y, z, vx, vy, vz, wx, wy, wz,
                                              rad, inv_mass, mono_r);
@@ -796,17 +789,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           const PairOut o = pair_law<Mode, Poly, kVector>(
               in, r2, on, kFriction ? hx[k] : real(0), kFriction ? hy[k] : real(0),
               kFriction ? hz[k] : real(0), gg, dt, mono_rstar, mono_mstar);
-          pfx[k] = o.fx;
-          pfy[k] = o.fy;
-          pfz[k] = o.fz;
-          if constexpr (kFriction) {
-            hx[k] = o.hx;
-            hy[k] = o.hy;
-            hz[k] = o.hz;
-            pcx[k] = o.cx;
-            pcy[k] = o.cy;
-            pcz[k] = o.cz;
-          }
+          store_pair<kFriction>(k, o, pfx, pfy, pfz, pcx, pcy, pcz, hx, hy, hz);
           if constexpr (kVector) block_touching += on ? 1 : 0;
         }
         touching += block_touching;

@@ -914,6 +914,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           const GrainSink sink{fx, fy, fz, tx, ty, tz, fwz, inv_mass, inv_inertia, wx, wy, wz,
                                vx_out, vy_out, vz_out, wx_out, wy_out, wz_out, wc, ww, pc, pw,
                                kh, kgx, kgy, kgz, kdt, kicked, krot};
+          // Grain by grain, every array at index i only: a vector loop.
+#pragma omp simd
           for (index_t i = ib; i < ie; ++i) {
             const index_t l = i - ib;
             const index_t q = Batched ? pile[i] : 0;

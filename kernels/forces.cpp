@@ -252,7 +252,7 @@ TAPDEM_ALWAYS_INLINE PairInput staged_pair(const PairStage& st, index_t l, real 
 }
 
 // With a pack buffer (PairView::pack), the staging reads each grain as three 4-wide rows,
-// [x y z r], [v 1/m], [w 0], and builds four pairs at a time with 4-wide arithmetic and a
+// [x y z r], [v 1/m], [r w r], and builds four pairs at a time with 4-wide arithmetic and a
 // transpose instead of one scalar at a time. Every value is the scalar one bit for bit: lane 3
 // subtracts the partner's row times -1, so r_i - (-r_j) = r_i + r_j exactly.
 constexpr index_t kPack = kPackWidth;
@@ -696,10 +696,12 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               o[6] = vz[i];
               o[7] = Poly ? inv_mass[i] : real(0);
               if constexpr (kFriction) {
-                o[8] = wx[i];
-                o[9] = wy[i];
-                o[10] = wz[i];
-                o[11] = real(0);
+                // r w, the product each pair needs of its grains, once per grain here.
+                const real r = o[3];
+                o[8] = r * wx[i];
+                o[9] = r * wy[i];
+                o[10] = r * wz[i];
+                o[11] = r;
               }
             }
             const index_t wlo = std::max(start, built - ring_mask - 1);
@@ -720,9 +722,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                 d[q] = load_row(pi) - load_row(pj) * flip;
                 u[q] = load_row(pi + 4) - load_row(pj + 4) * flip;
                 if constexpr (kFriction) {
-                  const Row bi = {pi[3], pi[3], pi[3], pi[3]}, bj = {pj[3], pj[3], pj[3], pj[3]};
-                  a[q] = __builtin_shuffle(bi * load_row(pi + 8) + bj * load_row(pj + 8), bi * bj,
-                                           RowIndex{0, 1, 2, 7});
+                  // r_i w_i + r_j w_j, and r_i r_j in lane 3: pair_input's products and sum.
+                  const Row ai = load_row(pi + 8), aj = load_row(pj + 8);
+                  a[q] = __builtin_shuffle(ai + aj, ai * aj, RowIndex{0, 1, 2, 7});
                 } else if constexpr (Poly) {
                   st.rprod[k4 - kb + q] = pi[3] * pj[3];
                 }

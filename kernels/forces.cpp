@@ -819,24 +819,41 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         for (index_t ib = g0; ib < g1; ib += kStage) {
           const index_t ie = std::min<index_t>(ib + kStage, g1);
           GrainSums acc;
-          // Two loops, so that a step without marks pays nothing for them.
-          auto sum_pairs = [&](auto marked) {
+          if (hot == nullptr) {
             for (index_t i = ib; i < ie; ++i) {
               const index_t l = i - ib;
               const real ri = Poly ? rad[i] : mono_r;
               accum s[6] = {0, 0, 0, 0, 0, 0};
-              if (!decltype(marked)::value || hot[i] != 0)
-                slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx,
-                                     pcy, pcz, s);
-              if constexpr (decltype(marked)::value) hot[i] = 0;
+              slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
+                                   pcz, s);
               for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
               acc.fwall[l] = 0;
             }
-          };
-          if (hot != nullptr)
-            sum_pairs(std::true_type{});
-          else
-            sum_pairs(std::false_type{});
+          } else {
+            // A sparse call: the block's marked grains listed first (no branch per grain, where
+            // the rare marks mispredicted), every sum zeroed and the marks cleared as vectors,
+            // then the sums of the marked grains alone.
+            index_t marked[kStage];
+            index_t nm = 0;
+            for (index_t l = 0; l < ie - ib; ++l) {
+              marked[nm] = l;
+              nm += hot[ib + l] != 0 ? 1 : 0;
+            }
+#pragma omp simd
+            for (index_t l = 0; l < ie - ib; ++l) {
+              for (int c = 0; c < 6; ++c) acc.s[c][l] = 0;
+              acc.fwall[l] = 0;
+              hot[ib + l] = 0;
+            }
+            for (index_t u = 0; u < nm; ++u) {
+              const index_t l = marked[u], i = ib + l;
+              const real ri = Poly ? rad[i] : mono_r;
+              accum s[6] = {0, 0, 0, 0, 0, 0};
+              slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
+                                   pcz, s);
+              for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
+            }
+          }
           for (int w = 0; w < kNumWalls; ++w) {
             if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;
             WallStage ws;

@@ -252,9 +252,11 @@ TAPDEM_ALWAYS_INLINE PairInput staged_pair(const PairStage& st, index_t l, real 
 }
 
 // With a pack buffer (PairView::pack), the staging reads each grain as three 4-wide rows,
-// [x y z r], [v 1/m], [r w r], and builds four pairs at a time with 4-wide arithmetic and a
-// transpose instead of one scalar at a time. Every value is the scalar one bit for bit: lane 3
-// subtracts the partner's row times -1, so r_i - (-r_j) = r_i + r_j exactly.
+// [x y z r], [vx vy vz 1/m], [r wx, r wy, r wz, r], and builds four pairs at a time with 4-wide
+// arithmetic and a transpose instead of one scalar at a time. Every value is the scalar one bit
+// for bit: in the first two rows lane 3 subtracts the partner's row times -1, so
+// r_i - (-r_j) = r_i + r_j exactly; the third row's sum and product are pair_input's
+// r_i w_i + r_j w_j and r_i r_j.
 constexpr index_t kPack = kPackWidth;
 // The rows are 32 bytes in double, wider than the base instance's registers; only the vector
 // instance calls these helpers, so the ABI note GCC gives for the base one does not apply.
@@ -933,7 +935,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           const GrainSink sink{fx, fy, fz, tx, ty, tz, fwz, inv_mass, inv_inertia, wx, wy, wz,
                                vx_out, vy_out, vz_out, wx_out, wy_out, wz_out, wc, ww, pc, pw,
                                kh, kgx, kgy, kgz, kdt, kicked, krot};
-          // Grain by grain, every array at index i only: a vector loop.
+          // GCC cannot tell the sink's pointers apart (vx_out is vx, wx_out is wx), but every
+          // write is at i, after its read there, so no iteration sees another's: a vector loop.
 #pragma omp simd
           for (index_t i = ib; i < ie; ++i) {
             const index_t l = i - ib;

@@ -821,6 +821,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         for (index_t ib = g0; ib < g1; ib += kStage) {
           const index_t ie = std::min<index_t>(ib + kStage, g1);
           GrainSums acc;
+          // Both branches write a grain's sums out in full: one lambda for the two made the dense
+          // steps 2-4 % slower (docs/performance.md).
           if (hot == nullptr) {
             for (index_t i = ib; i < ie; ++i) {
               const index_t l = i - ib;

@@ -151,6 +151,25 @@ TEST(CliBench, CachedPileContinuesBitwiseLikeAFreshPour) {
   EXPECT_NE(other["cache_file"].str(), fresh["cache_file"].str());
 }
 
+// The cache key holds a fingerprint of what this build computes for a few colliding grains, so a
+// build whose arithmetic differs in any bit pours afresh (the version string does not change with
+// the kernels' bits). Here: the fingerprint is 16 hex digits, the same whatever the thread count,
+// and it follows the contact law (another friction coefficient gives another one).
+TEST(CliBench, CacheKeyHoldsTheBuildsNumericsFingerprint) {
+  TempDir dir("tapdem_bench");
+  const std::string args = "'" + kCi + "' --grains 120 --steps 10 --json --no-cache";
+  const Json one = parse(bench(dir, args + " --threads 1"));
+  const Json two = parse(bench(dir, args + " --threads 2"));
+  const std::string fp = one["numerics_fingerprint"].str();
+  EXPECT_EQ(fp.size(), 16u) << fp;
+  EXPECT_EQ(fp.find_first_not_of("0123456789abcdef"), std::string::npos) << fp;
+  EXPECT_EQ(two["numerics_fingerprint"].str(), fp);
+  const Json other = parse(bench(dir, args + " --set grains.material.friction=0.3"));
+  EXPECT_NE(other["numerics_fingerprint"].str(), fp);
+  std::printf("numerics fingerprint %s, with friction 0.3: %s\n", fp.c_str(),
+              other["numerics_fingerprint"].str().c_str());
+}
+
 TEST(CliBench, DamagedCacheIsIgnoredAndPouredAgain) {
   TempDir dir("tapdem_bench");
   const std::string args = "'" + kCi + "' --grains 150 --steps 20 --json" + cache_opt(dir);

@@ -135,10 +135,42 @@ bool engine_uses_device(const Scene& s) {
 #endif
 }
 
+GrainSet grains_of(System& sys);
+
+// What this build's arithmetic makes of a few grains colliding under the scene's engine settings
+// (law, tangential mode, time step, walls): a hash of their state after 2,000 steps. It is part of
+// the cache key, so a build whose numbers differ in any bit pours afresh instead of reusing a pile
+// it would not have poured: the version string alone does not change with the kernels' bits.
+// Always on the host threads: the key's `device` line already tells GPU piles apart, and
+// tools/gpu-check hands a GPU run piles poured here under a rewritten key of that line alone.
+std::uint64_t numerics_fingerprint(const Scene& scene_in, std::uint64_t seed) {
+  Scene scene = scene_in;
+  scene.use_device = false;
+  auto d = draw_diameters(scene, seed);
+  d.resize(std::min<std::size_t>(d.size(), 24));
+  // A narrow column on the axis, a few grains a layer, so that layers meet.
+  const double column = std::min(0.5 * scene.container_diameter, 1.6 * max_diameter(scene));
+  GrainSet g = lattice_column(d, column, 0.0, max_diameter(scene) * 1.01, seed);
+  for (std::size_t i = 0; i < g.size(); ++i) {
+    // Each grain falls faster than the one below it, sideways and spinning, so within the run they
+    // meet each other and the floor, sticking and sliding.
+    g.vz[i] = -0.3 - 0.05 * static_cast<double>(i);
+    g.vx[i] = i % 2 != 0 ? 0.05 : -0.05;
+    g.wy[i] = 20.0 * static_cast<double>(i % 3) - 20.0;
+  }
+  System sys(engine_config(scene), g);
+  for (int step = 0; step < 2000; ++step) sys.step();
+  const GrainSet e = grains_of(sys);
+  std::string bytes;
+  for (const auto* v : {&e.x, &e.y, &e.z, &e.vx, &e.vy, &e.vz, &e.wx, &e.wy, &e.wz})
+    bytes.append(reinterpret_cast<const char*>(v->data()), v->size() * sizeof(double));
+  return fnv1a(bytes);
+}
+
 // Everything the poured pile depends on. Provenance (where the file was read from, which --set
 // spelled a value) is left out: two spellings of one scene pour the same pile. The device is in
 // because GPU arithmetic need not match the host's bit for bit.
-std::string cache_key(const Scene& scene, std::uint64_t seed) {
+std::string cache_key(const Scene& scene, std::uint64_t seed, std::uint64_t numerics) {
   Scene s = scene;
   s.source.clear();
   s.overrides.clear();
@@ -150,7 +182,8 @@ std::string cache_key(const Scene& scene, std::uint64_t seed) {
   s.settle = Scene{}.settle;  // the taps' criterion; the pour has its own ([pour.settle])
   std::ostringstream k;
   k << kCacheFormat << "\ntapdem " << TAPDEM_VERSION << "\nsizeof(real) " << sizeof(real) << "\nseed " << seed
-    << "\ndevice " << (engine_uses_device(scene) ? "gpu" : "host") << "\n"
+    << "\ndevice " << (engine_uses_device(scene) ? "gpu" : "host")
+    << "\nnumerics " << numerics << "\n"
     << effective_scene_toml(s);
   return k.str();
 }
@@ -167,6 +200,7 @@ struct Pile {
   double pour_wall_s = 0;
   bool cached = false;
   std::string cache_file;
+  std::uint64_t numerics = 0;  // numerics_fingerprint of this build and scene
 };
 
 // An engine of the pile's shape (same grains, same kernel instance), to restore the cached state into.
@@ -229,8 +263,9 @@ void store_cached(const std::string& key, Pile& p) {
 
 Pile prepare_pile(const Scene& scene, const Options& o) {
   const std::uint64_t seed = derive_seed(scene.seed, 0);
-  const std::string key = cache_key(scene, seed);
   Pile p;
+  p.numerics = numerics_fingerprint(scene, seed);
+  const std::string key = cache_key(scene, seed, p.numerics);
   if (!o.no_cache) {
     const std::string dir = o.cache.empty() ? default_cache_dir() : o.cache;
     char name[40];
@@ -550,6 +585,11 @@ int bench(const Options& o) {
     j += ", \"rss_delta_bytes_per_grain\": " + json_number(rss);
     j += ", \"cached\": " + std::string(pile.cached ? "true" : "false");
     j += ", \"cache_file\": " + (pile.cache_file.empty() ? std::string("null") : json_string(pile.cache_file));
+    {
+      char fp[24];
+      std::snprintf(fp, sizeof fp, "%016llx", static_cast<unsigned long long>(pile.numerics));
+      j += ", \"numerics_fingerprint\": " + json_string(fp);
+    }
     j += ", \"pour\": {\"settled\": " + std::string(pile.pour.settled ? "true" : "false") +
          ", \"time_s\": " + json_number(pile.pour.time) + ", \"steps\": " + std::to_string(pile.pour.steps) +
          ", \"wall_s\": " + json_number(pile.pour_wall_s) + ", \"ke_trans_J\": " + json_number(pile.pour.ke_trans) +

@@ -153,8 +153,9 @@ TEST(CliBench, CachedPileContinuesBitwiseLikeAFreshPour) {
 
 // The cache key holds a fingerprint of what this build computes for a few colliding grains, so a
 // build whose arithmetic differs in any bit pours afresh (the version string does not change with
-// the kernels' bits). Here: the fingerprint is 16 hex digits, the same whatever the thread count,
-// and it follows the contact law (another friction coefficient gives another one).
+// the kernels' bits). Here: the fingerprint is 16 hex digits, the same whatever --threads says (its
+// 24 grains run on one thread, below parallel_min_grains, so this checks that no thread count leaks
+// into it), and it follows the contact law (another friction coefficient gives another one).
 TEST(CliBench, CacheKeyHoldsTheBuildsNumericsFingerprint) {
   TempDir dir("tapdem_bench");
   const std::string args = "'" + kCi + "' --grains 120 --steps 10 --json --no-cache";

@@ -126,6 +126,12 @@ std::uint64_t fnv1a(const std::string& s) {
   return h;
 }
 
+std::string hex16(std::uint64_t v) {
+  char b[17];
+  std::snprintf(b, sizeof b, "%016llx", static_cast<unsigned long long>(v));
+  return b;
+}
+
 bool engine_uses_device(const Scene& s) {
 #if TAPDEM_OFFLOAD
   return s.use_device && omp_get_num_devices() > 0;
@@ -135,12 +141,22 @@ bool engine_uses_device(const Scene& s) {
 #endif
 }
 
-GrainSet grains_of(System& sys);
+GrainSet grains_of(System& sys) {
+  sys.sync_to_host();
+  GrainSet g;
+  auto cp = [](const std::vector<real>& v) { return std::vector<double>(v.begin(), v.end()); };
+  g.x = cp(sys.x()), g.y = cp(sys.y()), g.z = cp(sys.z()), g.radius = cp(sys.radius());
+  g.vx = cp(sys.vx()), g.vy = cp(sys.vy()), g.vz = cp(sys.vz());
+  g.wx = cp(sys.wx()), g.wy = cp(sys.wy()), g.wz = cp(sys.wz());
+  g.id.assign(sys.id().begin(), sys.id().begin() + sys.size());
+  return g;
+}
 
 // What this build's arithmetic makes of a few grains colliding under the scene's engine settings
 // (law, tangential mode, time step, walls): a hash of their state after 2,000 steps. It is part of
-// the cache key, so a build whose numbers differ in any bit pours afresh instead of reusing a pile
-// it would not have poured: the version string alone does not change with the kernels' bits.
+// the cache key, so a build whose bits differ in what these grains exercise (pair and wall law,
+// integrator, lists; not the pour's insertion or settling test) pours afresh instead of reusing a
+// pile it would not have poured: the version string does not change with the kernels' bits.
 // Always on the host threads: the key's `device` line already tells GPU piles apart, and
 // tools/gpu-check hands a GPU run piles poured here under a rewritten key of that line alone.
 std::uint64_t numerics_fingerprint(const Scene& scene_in, std::uint64_t seed) {
@@ -268,9 +284,7 @@ Pile prepare_pile(const Scene& scene, const Options& o) {
   const std::string key = cache_key(scene, seed, p.numerics);
   if (!o.no_cache) {
     const std::string dir = o.cache.empty() ? default_cache_dir() : o.cache;
-    char name[40];
-    std::snprintf(name, sizeof name, "pile-%016llx.h5", static_cast<unsigned long long>(fnv1a(key)));
-    p.cache_file = (fs::path(dir) / name).string();
+    p.cache_file = (fs::path(dir) / ("pile-" + hex16(fnv1a(key)) + ".h5")).string();
     std::error_code ec;
     fs::create_directories(dir, ec);
     if (load_cached(scene, seed, key, p)) return p;
@@ -336,17 +350,6 @@ void write_data(const std::string& path, const GrainSet& g, double density, cons
     out += line;
   }
   write_text_atomically(path, out);
-}
-
-GrainSet grains_of(System& sys) {
-  sys.sync_to_host();
-  GrainSet g;
-  auto cp = [](const std::vector<real>& v) { return std::vector<double>(v.begin(), v.end()); };
-  g.x = cp(sys.x()), g.y = cp(sys.y()), g.z = cp(sys.z()), g.radius = cp(sys.radius());
-  g.vx = cp(sys.vx()), g.vy = cp(sys.vy()), g.vz = cp(sys.vz());
-  g.wx = cp(sys.wx()), g.wy = cp(sys.wy()), g.wz = cp(sys.wz());
-  g.id.assign(sys.id().begin(), sys.id().begin() + sys.size());
-  return g;
 }
 
 // The grains pour_pile inserts for `seed`, for a peer to pour from the same start. This repeats
@@ -585,11 +588,7 @@ int bench(const Options& o) {
     j += ", \"rss_delta_bytes_per_grain\": " + json_number(rss);
     j += ", \"cached\": " + std::string(pile.cached ? "true" : "false");
     j += ", \"cache_file\": " + (pile.cache_file.empty() ? std::string("null") : json_string(pile.cache_file));
-    {
-      char fp[24];
-      std::snprintf(fp, sizeof fp, "%016llx", static_cast<unsigned long long>(pile.numerics));
-      j += ", \"numerics_fingerprint\": " + json_string(fp);
-    }
+    j += ", \"numerics_fingerprint\": " + json_string(hex16(pile.numerics));
     j += ", \"pour\": {\"settled\": " + std::string(pile.pour.settled ? "true" : "false") +
          ", \"time_s\": " + json_number(pile.pour.time) + ", \"steps\": " + std::to_string(pile.pour.steps) +
          ", \"wall_s\": " + json_number(pile.pour_wall_s) + ", \"ke_trans_J\": " + json_number(pile.pour.ke_trans) +

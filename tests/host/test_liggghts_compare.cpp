@@ -5,6 +5,8 @@
 
 #include <cmath>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <string>
 
 #include "test_support.hpp"
@@ -101,6 +103,39 @@ TEST(LiggghtsCompare, TapKineticEnergyTracesAndSpeeds) {
   EXPECT_GE(pl, 0.5);
   EXPECT_LE(pl, 0.7);
   EXPECT_TRUE(fs::exists(dir.path / "ke_tap.png"));
+}
+
+// The peer at a skin of its own (its usual 0.5 mm, say): the input and the JSON carry it, tapdem
+// keeps its own, and a skin that is not a length fails before anything runs. The work directory
+// holds an earlier run's tap dump, which a run without --tap must not report as its own.
+TEST(LiggghtsCompare, PeerSkinOfItsOwn) {
+  std::string why;
+  if (!peer_available(why)) GTEST_SKIP() << why;
+  TempDir dir("tapdem_lcmp");
+  std::ofstream(dir.path / "tapdem-tap.dump") << "ITEM: TIMESTEP\n0\n";
+  const auto r = run_shell(compare(dir, "--grains 300 --steps 50 --np 1 --no-pour --liggghts-skin 0.0005"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_EQ(number_after(r.out, {"skin", "liggghts"}), 0.0005);
+  const double own = number_after(r.out, {"skin", "tapdem"});
+  EXPECT_GT(own, 0);
+  EXPECT_LT(own, 0.0005);
+  EXPECT_GT(number_after(r.out, {"steady", "liggghts", "particle_steps_per_s"}), 0);
+  EXPECT_EQ(r.out.find("\"tapdem_tap\""), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("\"liggghts_pour\""), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("\"tapdem_pour\""), std::string::npos) << r.out;
+  std::ifstream in(dir.path / "in.bench");
+  const std::string input((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_NE(input.find("neighbor 0.0005 bin"), std::string::npos);
+  for (const char* bad : {"0", "-1e-4", "nan"}) {
+    TempDir none("tapdem_lcmp_bad");
+    const auto e = run_shell("'" + std::string(TAPDEM_SOURCE_DIR) + "/tools/liggghts-compare' '" +
+                             std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml' --tapdem '" + TAPDEM_BINARY +
+                             "' --out '" + none.str() + "' --liggghts-skin=" + bad + " 2>&1");
+    EXPECT_EQ(e.rc, 2) << bad << ": " << e.out;
+    EXPECT_NE(e.out.find("--liggghts-skin"), std::string::npos) << e.out;
+    EXPECT_NE(e.out.find("must be a finite length > 0"), std::string::npos) << e.out;
+    EXPECT_FALSE(fs::exists(none.path / "in.bench"));
+  }
 }
 
 }  // namespace

@@ -155,7 +155,8 @@ TEST(CliBench, CachedPileContinuesBitwiseLikeAFreshPour) {
 // build whose arithmetic differs in any bit pours afresh (the version string does not change with
 // the kernels' bits). Here: the fingerprint is 16 hex digits, the same whatever --threads says (its
 // 24 grains run on one thread, below parallel_min_grains, so this checks that no thread count leaks
-// into it), and it follows the contact law (another friction coefficient gives another one).
+// into it) and whatever the skin (which moves the rebuilds and the memory order, never a grain's
+// state), and it follows the contact law (another friction coefficient gives another one).
 TEST(CliBench, CacheKeyHoldsTheBuildsNumericsFingerprint) {
   TempDir dir("tapdem_bench");
   const std::string args = "'" + kCi + "' --grains 120 --steps 10 --json --no-cache";
@@ -165,6 +166,10 @@ TEST(CliBench, CacheKeyHoldsTheBuildsNumericsFingerprint) {
   EXPECT_EQ(fp.size(), 16u) << fp;
   EXPECT_EQ(fp.find_first_not_of("0123456789abcdef"), std::string::npos) << fp;
   EXPECT_EQ(two["numerics_fingerprint"].str(), fp);
+  for (const char* skin : {"0.0000255", "0.0005"}) {
+    const Json s = parse(bench(dir, args + " --set engine.skin=" + skin));
+    EXPECT_EQ(s["numerics_fingerprint"].str(), fp) << "skin " << skin;
+  }
   const Json other = parse(bench(dir, args + " --set grains.material.friction=0.3"));
   EXPECT_NE(other["numerics_fingerprint"].str(), fp);
   std::printf("numerics fingerprint %s, with friction 0.3: %s\n", fp.c_str(),

@@ -177,9 +177,14 @@ std::uint64_t numerics_fingerprint(const Scene& scene_in, std::uint64_t seed) {
   System sys(engine_config(scene), g);
   for (int step = 0; step < 2000; ++step) sys.step();
   const GrainSet e = grains_of(sys);
+  // In id order: memory order follows the cell reordering at rebuilds, which the skin moves while
+  // every grain's state stays the same (cache_key leaves the skin out for that reason).
+  std::vector<std::size_t> by_id(e.size());
+  for (std::size_t i = 0; i < by_id.size(); ++i) by_id[i] = i;
+  std::sort(by_id.begin(), by_id.end(), [&e](std::size_t a, std::size_t b) { return e.id[a] < e.id[b]; });
   std::string bytes;
   for (const auto* v : {&e.x, &e.y, &e.z, &e.vx, &e.vy, &e.vz, &e.wx, &e.wy, &e.wz})
-    bytes.append(reinterpret_cast<const char*>(v->data()), v->size() * sizeof(double));
+    for (const std::size_t i : by_id) bytes.append(reinterpret_cast<const char*>(&(*v)[i]), sizeof(double));
   return fnv1a(bytes);
 }
 

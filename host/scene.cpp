@@ -830,7 +830,7 @@ Scene read_scene(const toml::table& root, const std::string& source_name) {
   en.only(keys_of("engine"));
   s.dt = en.number("dt", 0.0, non_negative, ">= 0 (s; 0: automatic)");
   s.dt_override = en.boolean("dt_override", false);
-  s.skin = en.number("skin", 0.0, non_negative, ">= 0 (m; 0: a tenth of the largest diameter)");
+  s.skin = en.number("skin", 0.0, non_negative, ">= 0 (m; 0: a twentieth of the largest diameter)");
   if (s.skin > dmax)
     en.fail("skin", "must be <= the largest diameter " + fmt(dmax) + " m (larger skins only inflate the neighbor lists)");
   s.liggghts_tangential = en.boolean("liggghts_tangential", false);
@@ -1070,7 +1070,7 @@ std::string effective_scene_toml(const Scene& s) {
   w.header("[engine]");
   w.real("dt", s.dt, "s; 0: automatic");
   w.boolean("dt_override", s.dt_override);
-  w.real("skin", s.skin, "m; 0: a tenth of the largest diameter");
+  w.real("skin", s.skin, "m; 0: a twentieth of the largest diameter");
   w.boolean("liggghts_tangential", s.liggghts_tangential);
   w.boolean("energy_ledger", s.energy_ledger);
   w.integer("reorder_every", s.reorder_every);

@@ -97,7 +97,7 @@ struct Scene {
   // [engine]
   double dt = 0;  // 0: automatic
   bool dt_override = false;
-  double skin = 0;  // 0: a tenth of the largest diameter (kDefaultSkinOfDiameter)
+  double skin = 0;  // 0: a twentieth of the largest diameter (kDefaultSkinOfDiameter)
   bool liggghts_tangential = false;
   bool energy_ledger = false;  // the engine's per-grain contact and wall work (EngineConfig::tally)
   bool balance_threads = true;  // move the host threads' cuts by their busy times (EngineConfig)

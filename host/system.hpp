@@ -38,9 +38,10 @@ struct ContainerMotion {
   bool finished(double tau) const;
 };
 
-// The default neighbor skin as a fraction of the largest diameter: the fastest whole tap of a
-// 2,000-grain pile of the paper's silo among 0.1, 0.25 and 0.5 d (docs/performance.md).
-inline constexpr double kDefaultSkinOfDiameter = 0.1;
+// The default neighbor skin as a fraction of the largest diameter: of 0.025, 0.05 and 0.1 d, as
+// fast as any on a whole tap of the paper's 10,000-grain pile and 1.07-1.12 x 0.1 d's speed on the
+// settled pile (docs/performance.md); 0.25 and 0.5 d were slower still.
+inline constexpr double kDefaultSkinOfDiameter = 0.05;
 
 struct EngineConfig {
   Material grain, wall;

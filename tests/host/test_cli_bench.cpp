@@ -63,9 +63,9 @@ TEST(CliBench, JsonHasEveryFieldWithSaneValues) {
               1e-9 * j["particle_steps_per_s"].number());
   EXPECT_GT(j["dt"].number(), 1e-8);
   EXPECT_LT(j["dt"].number(), 1e-5);
-  // A tenth of the largest diameter, from the radius as stored: to 1e-12 m in double, to 1e-10 m
-  // (about 8 float ulps of 1.02e-4 m) with float storage.
-  EXPECT_NEAR(j["skin"].number(), 0.1 * 0.00102, j["real"].str() == "float" ? 1e-10 : 1e-12);
+  // A twentieth of the largest diameter, from the radius as stored: to 1e-12 m in double, to
+  // 1e-10 m (about 16 float ulps of 5.1e-5 m) with float storage.
+  EXPECT_NEAR(j["skin"].number(), 0.05 * 0.00102, j["real"].str() == "float" ? 1e-10 : 1e-12);
   EXPECT_EQ(j["threads"].number(), 2);
   EXPECT_TRUE(j["real"].str() == "double" || j["real"].str() == "float") << j["real"].str();
   EXPECT_GE(j["rebuild_fraction"].number(), 0);

@@ -46,7 +46,7 @@ TEST(StudyAccuracy, QuickLinesParseAndHalvingDtReducesRestitutionError) {
   }
   ASSERT_EQ(lines.size(), 2u) << r.out;
   EXPECT_EQ(lines[0]["setting"].str(), "0.05:0.25");
-  EXPECT_EQ(lines[1]["setting"].str(), "0.025:0.1");
+  EXPECT_EQ(lines[1]["setting"].str(), "0.025:0.05");
   for (const Json& j : lines) {
     EXPECT_EQ(j["study"].str(), "accuracy");
     EXPECT_EQ(j["grains"].number(), 150);

@@ -450,7 +450,7 @@ const std::vector<std::string> kQuickOverrides = {
     "grains.count=400",     "container.diameter=0.010", "container.height=0.04",
     "analysis.layers=3",    "analysis.z_min=0.0005",    "analysis.z_max=0.0035",
     "analysis.wall_band=0.001"};
-// Skins are the engine's default (kDefaultSkinOfDiameter = 0.1) unless a setting names one.
+// Skins are the engine's default (kDefaultSkinOfDiameter) unless a setting names one.
 const std::vector<std::string> kQuickSettings = {"auto/8", "0.1", "0.05"};
 const std::vector<std::string> kDefaultSettings = {"auto/8", "0.02", "0.04",     "auto",     "0.1",
                                                    "0.2",    "0.4",  "auto:0.05", "auto:0.25", "auto:0.5"};

@@ -176,15 +176,17 @@ std::uint64_t numerics_fingerprint(const Scene& scene_in, std::uint64_t seed) {
   }
   System sys(engine_config(scene), g);
   for (int step = 0; step < 2000; ++step) sys.step();
-  const GrainSet e = grains_of(sys);
+  sys.sync_to_host();
   // In id order: memory order follows the cell reordering at rebuilds, which the skin moves while
   // every grain's state stays the same (cache_key leaves the skin out for that reason).
-  std::vector<std::size_t> by_id(e.size());
-  for (std::size_t i = 0; i < by_id.size(); ++i) by_id[i] = i;
-  std::sort(by_id.begin(), by_id.end(), [&e](std::size_t a, std::size_t b) { return e.id[a] < e.id[b]; });
+  const auto& at = sys.index_of_id();
   std::string bytes;
-  for (const auto* v : {&e.x, &e.y, &e.z, &e.vx, &e.vy, &e.vz, &e.wx, &e.wy, &e.wz})
-    for (const std::size_t i : by_id) bytes.append(reinterpret_cast<const char*>(&(*v)[i]), sizeof(double));
+  for (const auto* v :
+       {&sys.x(), &sys.y(), &sys.z(), &sys.vx(), &sys.vy(), &sys.vz(), &sys.wx(), &sys.wy(), &sys.wz()})
+    for (std::size_t k = 0; k < static_cast<std::size_t>(sys.size()); ++k) {
+      const double value = (*v)[static_cast<std::size_t>(at[k])];
+      bytes.append(reinterpret_cast<const char*>(&value), sizeof value);
+    }
   return fnv1a(bytes);
 }
 

@@ -13,7 +13,33 @@ void even_split(index_t n, int threads, index_t* split) {
   for (index_t t = 0; t <= nt; ++t) split[t] = t * q + std::min(t, r);
 }
 
-bool balance_split(index_t n, int threads, const double* busy, index_t* split) {
+namespace {
+
+// The pile start nearest to `target` if one lies within `reach` grains of it, else -1.
+index_t near_start(const PileStarts& ps, double target, index_t reach) {
+  if (ps.starts == nullptr || ps.piles < 2) return -1;
+  const index_t* end = ps.starts + ps.piles;
+  const auto cut = static_cast<index_t>(std::llround(target));
+  const index_t* up = std::lower_bound(ps.starts + 1, end, cut);
+  index_t best = -1;
+  if (up != end) best = *up;
+  if (up != ps.starts + 1 && (best < 0 || cut - *(up - 1) < best - cut)) best = *(up - 1);
+  return best >= 0 && std::abs(static_cast<double>(best) - target) <= static_cast<double>(reach) ? best : -1;
+}
+
+}  // namespace
+
+void snap_split_to_piles(index_t n, int threads, const PileStarts& ps, index_t* split) {
+  const index_t nt = threads;
+  if (nt < 2 || nt > kMaxSplitThreads) return;
+  const index_t least = n / (4 * nt);
+  for (index_t t = 1; t < nt; ++t) {
+    const index_t b = near_start(ps, static_cast<double>(split[t]), n / (16 * nt));
+    if (b >= 0 && b - split[t - 1] >= least && split[t + 1] - b >= least) split[t] = b;
+  }
+}
+
+bool balance_split(index_t n, int threads, const double* busy, index_t* split, const PileStarts& ps) {
   const index_t nt = threads;
   std::array<index_t, kMaxSplitThreads + 1> old;
   if (nt < 2 || nt > kMaxSplitThreads || n < nt * kSplitAlign * 4) return false;
@@ -33,12 +59,14 @@ bool balance_split(index_t n, int threads, const double* busy, index_t* split) {
     while (r < nt - 1 && before + busy[r] < want) before += busy[r++];
     const double per_grain = busy[r] / static_cast<double>(old[r + 1] - old[r]);
     const double target = static_cast<double>(old[r]) + (want - before) / per_grain;
+    // A pile start near the balanced cut is taken as it is; otherwise the cut goes half way.
+    const index_t start = near_start(ps, target, n / (16 * nt));
     const double half = 0.5 * (static_cast<double>(old[t]) + target);
-    index_t cut = static_cast<index_t>(std::llround(half / kSplitAlign)) * kSplitAlign;
+    index_t cut = start >= 0 ? start : static_cast<index_t>(std::llround(half / kSplitAlign)) * kSplitAlign;
     // Room for this range and the ones after it, each at least `least` grains.
     const index_t lo = split[t - 1] + least;
     cut = std::clamp(cut, lo, std::max(lo, n - (nt - t) * least));
-    if (std::abs(cut - old[t]) >= kSplitAlign) {
+    if (start >= 0 ? cut != old[t] : std::abs(cut - old[t]) >= kSplitAlign) {
       split[t] = cut;
       moved = true;
     }

@@ -15,10 +15,26 @@ inline constexpr index_t kMaxSplitThreads = 256;  // more threads than this keep
 // split[0..threads]: the split of `schedule(static)` (the engine's other host loops use it too).
 void even_split(index_t n, int threads, index_t* split);
 
+// The first grain of each pile of a batched ensemble (starts[0..piles), ascending, starts[0] = 0).
+// Threads that hold whole piles read no grain that another core writes, which was worth more than
+// the up to 1/8 of a range of uneven work a cut on a pile start may leave (docs/performance.md,
+// batched ensembles); so a cut goes onto a start that lies within n / (16 threads) grains of
+// where the balance would put it.
+struct PileStarts {
+  const index_t* starts = nullptr;
+  int piles = 0;
+};
+
 // Moves the inner cuts of split[0..threads] half way towards the cuts that would have given each
 // thread the same share of sum(busy), with each thread's cost per grain taken as uniform over its
-// range. busy[t]: the seconds thread t worked on its range since the last call. Every range keeps
-// at least a quarter of an even share. Returns whether a cut moved.
-bool balance_split(index_t n, int threads, const double* busy, index_t* split);
+// range, or onto a pile start near those (PileStarts). busy[t]: the seconds thread t worked on its
+// range since the last call. Every range keeps at least a quarter of an even share. Returns whether
+// a cut moved.
+bool balance_split(index_t n, int threads, const double* busy, index_t* split,
+                   const PileStarts& piles = {});
+
+// The cuts of a split made without busy times (even_split) onto the pile starts near them, each
+// range keeping a quarter of an even share.
+void snap_split_to_piles(index_t n, int threads, const PileStarts& piles, index_t* split);
 
 }  // namespace tapdem

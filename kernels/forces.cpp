@@ -100,6 +100,17 @@ inline bool history_set(real a, real b, real c) {
   return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
 }
 
+// The first index in [lo, hi) whose pile is at least `want` (hi if none), for grains that lie
+// pile by pile.
+inline index_t first_of_pile(const index_t* pile, index_t lo, index_t hi, index_t want) {
+  while (lo < hi) {
+    const index_t mid = lo + (hi - lo) / 2;
+    if (pile[mid] < want) lo = mid + 1;
+    else hi = mid;
+  }
+  return lo;
+}
+
 // What the law needs of a pair's two grains: their separation, the sum and product of their radii,
 // their summed inverse mass, the relative velocity and (with friction) r_i w_i + r_j w_j, summed in
 // an order-free way so the law is antisymmetric: the partner's side would see exactly the opposite
@@ -629,7 +640,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     // own; a pair whose partner the ring does not hold (another thread's grain, or one further
     // ahead than the ring reaches) is staged from the arrays.
     [[maybe_unused]] real* ring = nullptr;
-    [[maybe_unused]] index_t ring_mask = 0, built = g0, start = g0;
+    [[maybe_unused]] index_t ring_mask = 0, built = g0, start = g0, ring_end = n;
 #if TAPDEM_FORCE_VECTOR
     if (pv.pack != nullptr) {
       const index_t nt = omp_get_num_threads(), t = omp_get_thread_num();
@@ -644,6 +655,15 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         // reach of a boundary to the scalar staging (1.00-1.03x, docs/performance.md).
         const index_t behind = std::min(pv.pack_reach, rows / 2 - rows / 32);
         if (behind > 0) start = built = std::max<index_t>(0, g0 - behind);
+        if (bx.piles > 1 && pile != nullptr && g0 < g1) {
+          // No pair joins two piles, so rows of the piles around this thread's are never read,
+          // and copying them pulled lines from the core that writes them (a range that ends at a
+          // pile's end, System's split, then shares nothing). Grains lie pile by pile, so a
+          // binary search finds the ends; out of that order the rows built merely differ, and
+          // every pair is still checked against them.
+          start = built = first_of_pile(pile, start, g0, pile[g0]);
+          ring_end = first_of_pile(pile, g1, n, pile[g1 - 1] + 1);
+        }
       }
     }
 #endif
@@ -685,7 +705,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
             // read (half the ring is a multiple of 4 KiB). Neither hazard was measured apart: the
             // variants tried with them also tested every four pairs, which cost the gain.
             const index_t ahead = (ring_mask + 1) / 2 - (ring_mask + 1) / 32;
-            const index_t hi = std::min(n, first[kb] + ahead);
+            const index_t hi = std::min(ring_end, first[kb] + ahead);
             for (; built < hi; ++built) {
               real* o = ring + kPack * (built & ring_mask);
               const index_t i = built;

@@ -7,8 +7,9 @@
 
 namespace tapdem {
 
-// Cuts are multiples of this many grains (except the last, n), so that two threads never write
-// the same cache line of a grain array, and a move smaller than it is not worth the cache misses.
+// Cuts are multiples of this many grains (except the last, n, and pile starts, PileStarts), so that
+// two threads never write the same cache line of a grain array, and a move smaller than it is not
+// worth the cache misses.
 inline constexpr index_t kSplitAlign = 64;
 inline constexpr index_t kMaxSplitThreads = 256;  // more threads than this keep their split
 

@@ -791,7 +791,7 @@ PairView System::force_pairview(std::int64_t touching) {
     if (split_.size() != len || split_.back() != n_) {
       split_.resize(len);
       even_split(n_, threads, split_.data());
-      snap_split_to_piles(n_, threads, pile_starts(), split_.data());
+      snap_split_to_piles(n_, threads, pile_layout(), split_.data());
       busy_.assign(static_cast<std::size_t>(threads), 0.0);
       busy_calls_ = 0;
     }
@@ -809,23 +809,9 @@ constexpr int kBalanceCalls = 64;
 
 void System::balance_threads() {
   if (busy_.empty() || ++busy_calls_ < kBalanceCalls) return;
-  balance_split(n_, static_cast<int>(busy_.size()), busy_.data(), split_.data(), pile_starts());
+  balance_split(n_, static_cast<int>(busy_.size()), busy_.data(), split_.data(), pile_layout());
   std::fill(busy_.begin(), busy_.end(), 0.0);
   busy_calls_ = 0;
-}
-
-PileStarts System::pile_starts() {
-  if (piles_ < 2) return {};
-  // Grains lie pile by pile (the cell keys are pile-major, and a batch is built so); if they ever
-  // did not, the cuts are left where the balance puts them.
-  pile_starts_.assign(static_cast<std::size_t>(piles_), n_);
-  for (index_t i = n_ - 1; i >= 0; --i) {
-    if (i + 1 < n_ && pile_[i] > pile_[i + 1]) return {};
-    pile_starts_[pile_[i]] = i;
-  }
-  for (int q = piles_ - 2; q >= 0; --q) pile_starts_[q] = std::min(pile_starts_[q], pile_starts_[q + 1]);
-  pile_starts_[0] = 0;
-  return {pile_starts_.data(), piles_};
 }
 
 void System::compute_forces() {

@@ -206,7 +206,9 @@ class System {
   // forces_and_kick with the last call's contact count and, for a step, the fused first half.
   void forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first);
   void balance_threads();  // after a force call: every so often, moves the threads' cuts
-  PileStarts pile_starts();  // a batched ensemble's pile starts for the cuts (balance.hpp)
+  // The piles for the threads' cuts (balance.hpp): equal, and pile by pile, as the constructor
+  // lays them out and the cell order (pile-major keys) keeps them.
+  PileLayout pile_layout() const { return {pile_size(), piles_}; }
   void link_pair_scratch();
   void flush_pair_history();
   TallyView tview();
@@ -254,7 +256,6 @@ class System {
   // The host threads' ranges in the force kernel (PairView::split), and their busy seconds
   // (PairView::busy) over the last busy_calls_ calls, which balance_threads() weighs.
   std::vector<index_t> split_;
-  std::vector<index_t> pile_starts_;  // snap_to_piles() scratch: the first grain of each pile
   std::vector<double> busy_;
   int busy_calls_ = 0;
   std::vector<unsigned char> hot_;  // PairView::hot (vector instances only)

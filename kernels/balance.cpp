@@ -15,21 +15,18 @@ void even_split(index_t n, int threads, index_t* split) {
 
 namespace {
 
-// The pile start nearest to `target` if one lies within `reach` grains of it, else -1.
-index_t near_start(const PileStarts& ps, double target, index_t reach) {
-  if (ps.starts == nullptr || ps.piles < 2) return -1;
-  const index_t* end = ps.starts + ps.piles;
-  const auto cut = static_cast<index_t>(std::llround(target));
-  const index_t* up = std::lower_bound(ps.starts + 1, end, cut);
-  index_t best = -1;
-  if (up != end) best = *up;
-  if (up != ps.starts + 1 && (best < 0 || cut - *(up - 1) < best - cut)) best = *(up - 1);
-  return best >= 0 && std::abs(static_cast<double>(best) - target) <= static_cast<double>(reach) ? best : -1;
+// The inner pile start nearest to `target` if one lies within `reach` grains of it, else -1.
+index_t near_start(const PileLayout& piles, double target, index_t reach) {
+  if (piles.count < 2 || piles.size < 1) return -1;
+  const double size = static_cast<double>(piles.size);
+  const index_t q = std::clamp<index_t>(static_cast<index_t>(std::llround(target / size)), 1, piles.count - 1);
+  const index_t start = q * piles.size;
+  return std::abs(static_cast<double>(start) - target) <= static_cast<double>(reach) ? start : -1;
 }
 
 }  // namespace
 
-void snap_split_to_piles(index_t n, int threads, const PileStarts& ps, index_t* split) {
+void snap_split_to_piles(index_t n, int threads, const PileLayout& ps, index_t* split) {
   const index_t nt = threads;
   if (nt < 2 || nt > kMaxSplitThreads) return;
   const index_t least = n / (4 * nt);
@@ -39,7 +36,7 @@ void snap_split_to_piles(index_t n, int threads, const PileStarts& ps, index_t* 
   }
 }
 
-bool balance_split(index_t n, int threads, const double* busy, index_t* split, const PileStarts& ps) {
+bool balance_split(index_t n, int threads, const double* busy, index_t* split, const PileLayout& ps) {
   const index_t nt = threads;
   std::array<index_t, kMaxSplitThreads + 1> old;
   if (nt < 2 || nt > kMaxSplitThreads || n < nt * kSplitAlign * 4) return false;

@@ -100,17 +100,6 @@ inline bool history_set(real a, real b, real c) {
   return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
 }
 
-// The first index in [lo, hi) whose pile is at least `want` (hi if none), for grains that lie
-// pile by pile.
-inline index_t first_of_pile(const index_t* pile, index_t lo, index_t hi, index_t want) {
-  while (lo < hi) {
-    const index_t mid = lo + (hi - lo) / 2;
-    if (pile[mid] < want) lo = mid + 1;
-    else hi = mid;
-  }
-  return lo;
-}
-
 // What the law needs of a pair's two grains: their separation, the sum and product of their radii,
 // their summed inverse mass, the relative velocity and (with friction) r_i w_i + r_j w_j, summed in
 // an order-free way so the law is antisymmetric: the partner's side would see exactly the opposite
@@ -658,11 +647,12 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         if (bx.piles > 1 && pile != nullptr && g0 < g1) {
           // No pair joins two piles, so rows of the piles around this thread's are never read,
           // and copying them pulled lines from the core that writes them (a range that ends at a
-          // pile's end, System's split, then shares nothing). Grains lie pile by pile, so a
-          // binary search finds the ends; out of that order the rows built merely differ, and
-          // every pair is still checked against them.
-          start = built = first_of_pile(pile, start, g0, pile[g0]);
-          ring_end = first_of_pile(pile, g1, n, pile[g1 - 1] + 1);
+          // pile's end, System's split, then shares nothing). The piles are equal and lie pile by
+          // pile (PileLayout); were they not, the rows built would merely differ, since every
+          // pair is still checked against them.
+          const index_t size = n / bx.piles;
+          start = built = std::max(start, pile[g0] * size);
+          ring_end = std::min(n, (pile[g1 - 1] + 1) * size);
         }
       }
     }

@@ -109,47 +109,29 @@ TEST(Balance, LeavesCutsAloneWithoutReason) {
 // An even split's cuts go onto pile starts within n / (16 threads) grains, never further and never
 // leaving a range below a quarter of an even share; a single pile keeps its cuts.
 TEST(Balance, EvenCutsSnapToPileStartsNearby) {
-  const std::vector<index_t> two = {0, 5000};  // two piles of 5,000 grains: reach 312
-  const PileStarts p2{two.data(), 2};
-  std::vector<index_t> split = {0, 5248, 10000};
-  snap_split_to_piles(10000, 2, p2, split.data());
-  EXPECT_EQ(split, (std::vector<index_t>{0, 5000, 10000}));
-  split = {0, 5313, 10000};
-  snap_split_to_piles(10000, 2, p2, split.data());
-  EXPECT_EQ(split[1], 5313);
-  split = {0, 4688, 10000};
-  snap_split_to_piles(10000, 2, p2, split.data());
-  EXPECT_EQ(split[1], 5000);
+  const auto snapped = [](index_t n, const PileLayout& piles, std::vector<index_t> split) {
+    snap_split_to_piles(n, static_cast<int>(split.size()) - 1, piles, split.data());
+    return split;
+  };
+  const PileLayout two{5000, 2};  // two piles of 5,000 grains: reach 312
+  EXPECT_EQ(snapped(10000, two, {0, 5248, 10000}), (std::vector<index_t>{0, 5000, 10000}));
+  EXPECT_EQ(snapped(10000, two, {0, 5313, 10000})[1], 5313);
+  EXPECT_EQ(snapped(10000, two, {0, 4688, 10000})[1], 5000);
 
-  std::vector<index_t> eight(8);  // 8 piles of 2,000 grains: reach 500
-  for (index_t q = 0; q < 8; ++q) eight[q] = 2000 * q;
-  const PileStarts p8{eight.data(), 8};
-  split = {0, 9600, 16000};
-  snap_split_to_piles(16000, 2, p8, split.data());
-  EXPECT_EQ(split[1], 10000);
-  split = {0, 8832, 16000};
-  snap_split_to_piles(16000, 2, p8, split.data());
-  EXPECT_EQ(split[1], 8832);
+  const PileLayout eight{2000, 8};  // 8 piles of 2,000 grains: reach 500
+  EXPECT_EQ(snapped(16000, eight, {0, 9600, 16000})[1], 10000);
+  EXPECT_EQ(snapped(16000, eight, {0, 8832, 16000})[1], 8832);
 
   // Four threads over piles of 700 grains (n = 7000: reach 109, a quarter share 437): the cut
   // within reach of a start moves onto it, the two others stay.
-  std::vector<index_t> small(10);
-  for (index_t q = 0; q < 10; ++q) small[q] = 700 * q;
-  split = {0, 1728, 3456, 5184, 7000};
-  snap_split_to_piles(7000, 4, PileStarts{small.data(), 10}, split.data());
-  EXPECT_EQ(split, (std::vector<index_t>{0, 1728, 3500, 5184, 7000}));
-  expect_invariants(split, 7000, "four threads");
-  // A start that would leave a range short stays unused: 6600 is 30 grains from the last cut, but
-  // the last range would keep 400 grains.
-  const std::vector<index_t> late = {0, 6600};
-  split = {0, 1750, 3500, 6570, 7000};
-  snap_split_to_piles(7000, 4, PileStarts{late.data(), 2}, split.data());
-  EXPECT_EQ(split[3], 6570);
+  const auto four = snapped(7000, PileLayout{700, 10}, {0, 1728, 3456, 5184, 7000});
+  EXPECT_EQ(four, (std::vector<index_t>{0, 1728, 3500, 5184, 7000}));
+  expect_invariants(four, 7000, "four threads");
+  // A start that would leave a range short stays unused: 6650 is 30 grains from the last cut, but
+  // the last range would keep 350 grains.
+  EXPECT_EQ(snapped(7000, PileLayout{350, 20}, {0, 1750, 3500, 6620, 7000})[3], 6620);
 
-  const std::vector<index_t> one = {0};
-  split = {0, 5120, 10000};
-  snap_split_to_piles(10000, 2, PileStarts{one.data(), 1}, split.data());
-  EXPECT_EQ(split[1], 5120);
+  EXPECT_EQ(snapped(10000, PileLayout{10000, 1}, {0, 5120, 10000})[1], 5120);
 }
 
 // The balance with pile starts, two equal piles. With the second thread 1.05 or 1.12 times slower
@@ -160,8 +142,7 @@ TEST(Balance, EvenCutsSnapToPileStartsNearby) {
 // balance.
 TEST(Balance, CutsGoOntoPileStartsNearTheBalance) {
   const index_t n = 10000;
-  const std::vector<index_t> starts = {0, 5000};
-  const PileStarts ps{starts.data(), 2};
+  const PileLayout ps{5000, 2};
   const auto flat = [](index_t) { return 1.0; };
   for (const double slow : {1.05, 1.12, 1.3}) {
     std::vector<index_t> split(3), plain(3);

@@ -325,6 +325,7 @@ std::size_t System::buffer_bytes() const {
                         &scratch_index_, &scan_partial_, &pair_lower_, &pair_offset_, &pair_index_, &pair_first_,
                         &pair_second_, &pair_slot_})
     add(*v);
+  add(side_near_);
   add(hot_);
   add(live_);
   for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
@@ -383,6 +384,7 @@ std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
     const index_t q = b->pile_[i];
     b->copy_grain_state(i, *solos[static_cast<std::size_t>(q)], -q * per);
   }
+  b->refresh_side_near();
   for (std::size_t q = 0; q < solos.size(); ++q) b->motions_[q] = solos[q]->motions_[0];
   b->push_to_device();
   b->update_container();
@@ -419,6 +421,7 @@ std::unique_ptr<System> System::extract(int pile) {
       static_cast<std::size_t>(reduce_partials(s->n_, 1)) * s->n_labels_ * kNumEnergyFields, 0);
   if (s->mapped_) dev_enter(s->label_partial_);
   for (index_t i = 0; i < s->n_; ++i) s->copy_grain_state(i, *this, first);
+  s->refresh_side_near();
   s->motions_[0] = motions_[static_cast<std::size_t>(pile)];
   s->push_to_device();
   s->update_container();
@@ -600,7 +603,19 @@ WallHistoryView System::wview() {
   w.xi_x = wall_xi_x_.empty() ? nullptr : wall_xi_x_.data();
   w.xi_y = wall_xi_y_.empty() ? nullptr : wall_xi_y_.data();
   w.xi_z = wall_xi_z_.empty() ? nullptr : wall_xi_z_.data();
+  if (side_near_n_ >= 0) {
+    w.side_near = side_near_.data();
+    w.side_near_count = side_near_n_;
+  }
   return w;
+}
+
+void System::refresh_side_near() {
+  side_near_n_ = -1;
+  // On a device the grains live there, and its force instance tests every grain anyway.
+  if (mapped_ || !box_.has_side) return;
+  side_near_.resize(static_cast<std::size_t>(n_));
+  side_near_n_ = near_side_wall(pview(), wview(), box_.radius, skin_, side_near_.data());
 }
 
 TallyView System::tview() {
@@ -668,6 +683,7 @@ void System::rebuild() {
   cur_ = fresh;
   link_pair_scratch();
   mark_reference_positions(p, on_device_);
+  refresh_side_near();
   ++stats_.rebuilds;
 }
 
@@ -1084,6 +1100,7 @@ void System::restore(const Snapshot& s) {
   if (on_device_) map_to_device();
   refresh_order();
   link_pair_scratch();
+  refresh_side_near();
   update_container();
 }
 

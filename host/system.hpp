@@ -210,6 +210,9 @@ class System {
   // lays them out and the cell order (pile-major keys) keeps them.
   PileLayout pile_layout() const { return {pile_size(), piles_}; }
   void link_pair_scratch();
+  // WallHistoryView::side_near from the reference positions and the histories: after every list
+  // build, and wherever those are set from outside (restore, batch, extract).
+  void refresh_side_near();
   void flush_pair_history();
   TallyView tview();
   template <class F>
@@ -253,6 +256,8 @@ class System {
   std::vector<real> pack_;  // PairView::pack (with 64 bytes of slack for its alignment)
   index_t pack_rows_ = 0, pack_reach_ = -1;
   std::vector<index_t> contacts_;  // PairView::contacts, one per host thread
+  std::vector<index_t> side_near_;  // WallHistoryView::side_near (host data only)
+  index_t side_near_n_ = -1;        // -1: no list, the kernel tests every grain
   // The host threads' ranges in the force kernel (PairView::split), and their busy seconds
   // (PairView::busy) over the last busy_calls_ calls, which balance_threads() weighs.
   std::vector<index_t> split_;

@@ -445,6 +445,98 @@ struct WallStage {
   index_t l[kStage];
 };
 
+// Stages a block's contacts with wall w for the vector law: the grains [k0, k1) from `base`, or
+// with Listed the grains list[k0..k1) (the side wall's near grains); an idle grain's history is
+// cleared on the way. A function of its own, so the pass's other loops compile as without it.
+template <bool Listed, bool Poly, bool Batched, bool Moving, bool Friction>
+[[gnu::noinline]] index_t stage_walls(WallStage& ws, int w, const index_t* list, index_t k0,
+                                      index_t k1, index_t base, const ParticleView& p,
+                                      const ContainerState& bx, const WallHistoryView& wh,
+                                      real mono_r) {
+  constexpr bool kFriction = Friction;
+  const real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
+  const real *wx = p.wx, *wy = p.wy, *wz = p.wz, *rad = p.radius, *inv_mass = p.inv_mass;
+  real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
+  const index_t* pile = p.pile;
+  const index_t n = p.n;
+  const real R = bx.radius;
+  index_t nc = 0;
+  for (index_t k = k0; k < k1; ++k) {
+    const index_t i = Listed ? list[k] : k;
+    const real ri = Poly ? rad[i] : mono_r;
+    const index_t q = Batched ? pile[i] : 0;
+    real delta, nx, ny, nz;
+    wall_gap(w, x[i], y[i], z[i], ri, bx.z_floor[q], bx.z_lid[q], R, delta, nx, ny, nz);
+    const index_t h = w * n + i;
+    if (delta <= real(0)) {
+      if constexpr (kFriction) {
+        if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
+      }
+      continue;
+    }
+    ws.l[nc] = i - base;
+    ws.d[nc] = delta;
+    ws.nx[nc] = nx;
+    ws.ny[nc] = ny;
+    ws.nz[nc] = nz;
+    ws.r[nc] = ri;
+    ws.im[nc] = Poly ? inv_mass[i] : real(0);
+    ws.vx[nc] = vx[i];
+    ws.vy[nc] = vy[i];
+    ws.vz[nc] = vz[i];
+    ws.vw[nc] = Moving ? bx.vz[q] : real(0);
+    if constexpr (kFriction) {
+      ws.wx[nc] = wx[i];
+      ws.wy[nc] = wy[i];
+      ws.wz[nc] = wz[i];
+      ws.hx[nc] = whx[h];
+      ws.hy[nc] = why[h];
+      ws.hz[nc] = whz[h];
+    }
+    ++nc;
+  }
+  return nc;
+}
+
+// Whether the scalar staging of wall w would do anything in the grains [ib, ie): a grain that
+// may touch it (the test's first comparison, so a superset of wall_gap's contacts) or that holds
+// a history to clear. One branch-free vector sweep: most blocks of a pile lie far from the floor
+// and the lid, and a scalar test per grain cost more than the few contacts' law.
+template <bool Poly, bool Batched, bool Friction>
+[[gnu::noinline]] bool wall_block_busy(int w, index_t ib, index_t ie, index_t n, const real* x,
+                                       const real* y, const real* z, const real* rad, real mono_r,
+                                       const index_t* pile, const ContainerState& bx,
+                                       const real* whx, const real* why, const real* whz) {
+  using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
+  const real R = bx.radius;
+  bits any = 0;
+  if (w == kWallSide) {
+#pragma omp simd reduction(| : any)
+    for (index_t i = ib; i < ie; ++i) {
+      const real ri = Poly ? rad[i] : mono_r;
+      const real lim = R - ri;
+      any |= (x[i] * x[i] + y[i] * y[i] > lim * lim) ? bits(1) : bits(0);
+    }
+  } else {
+    const bool floor = w == kWallFloor;
+#pragma omp simd reduction(| : any)
+    for (index_t i = ib; i < ie; ++i) {
+      const real ri = Poly ? rad[i] : mono_r;
+      const index_t q = Batched ? pile[i] : 0;
+      const real delta = floor ? ri - (z[i] - bx.z_floor[q]) : ri - (bx.z_lid[q] - z[i]);
+      any |= (delta <= real(0)) ? bits(0) : bits(1);
+    }
+  }
+  if constexpr (Friction) {
+    const index_t h = w * n;
+#pragma omp simd reduction(| : any)
+    for (index_t i = ib; i < ie; ++i)
+      any |= std::bit_cast<bits>(whx[h + i]) | std::bit_cast<bits>(why[h + i]) |
+             std::bit_cast<bits>(whz[h + i]);
+  }
+  return any != 0;
+}
+
 // Pass 1 of a sparse call of the vector instance (PairView::hot: few pairs touch, a pile in
 // flight) over the pairs [k0, k1): each pair's distance first, from the arrays, then the law only
 // for the pairs that touch, staged into a block's first places, and zeros for the others unless
@@ -828,6 +920,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
         // branchy scalar law per grain cost a sixth of the step. Each grain still adds its walls
         // after its pairs and in wall order, so the sums are those of the grain-by-grain loop bit
         // for bit.
+        // This thread's first grain in the side wall's near list.
+        index_t sc = 0;
+        if (wh.side_near != nullptr)
+          sc = static_cast<index_t>(std::lower_bound(wh.side_near, wh.side_near + wh.side_near_count, g0) -
+                                    wh.side_near);
         for (index_t ib = g0; ib < g1; ib += kStage) {
           const index_t ie = std::min<index_t>(ib + kStage, g1);
           GrainSums acc;
@@ -870,40 +967,21 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           }
           for (int w = 0; w < kNumWalls; ++w) {
             if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;
+            const bool listed = w == kWallSide && wh.side_near != nullptr;
+            if (!listed && !wall_block_busy<Poly, Batched, kFriction>(w, ib, ie, n, x, y, z, rad,
+                                                                      mono_r, pile, bx, whx, why, whz))
+              continue;
             WallStage ws;
-            index_t nc = 0;
-            for (index_t i = ib; i < ie; ++i) {
-              const real ri = Poly ? rad[i] : mono_r;
-              const index_t q = Batched ? pile[i] : 0;
-              real delta, nx, ny, nz;
-              wall_gap(w, x[i], y[i], z[i], ri, bx.z_floor[q], bx.z_lid[q], R, delta, nx, ny, nz);
-              const index_t h = w * n + i;
-              if (delta <= real(0)) {
-                if constexpr (kFriction) {
-                  if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
-                }
-                continue;
-              }
-              ws.l[nc] = i - ib;
-              ws.d[nc] = delta;
-              ws.nx[nc] = nx;
-              ws.ny[nc] = ny;
-              ws.nz[nc] = nz;
-              ws.r[nc] = ri;
-              ws.im[nc] = Poly ? inv_mass[i] : real(0);
-              ws.vx[nc] = vx[i];
-              ws.vy[nc] = vy[i];
-              ws.vz[nc] = vz[i];
-              ws.vw[nc] = Moving ? bx.vz[q] : real(0);
-              if constexpr (kFriction) {
-                ws.wx[nc] = wx[i];
-                ws.wy[nc] = wy[i];
-                ws.wz[nc] = wz[i];
-                ws.hx[nc] = whx[h];
-                ws.hy[nc] = why[h];
-                ws.hz[nc] = whz[h];
-              }
-              ++nc;
+            index_t nc;
+            if (listed) {
+              index_t sc1 = sc;
+              while (sc1 < wh.side_near_count && wh.side_near[sc1] < ie) ++sc1;
+              nc = stage_walls<true, Poly, Batched, Moving, kFriction>(ws, w, wh.side_near, sc, sc1,
+                                                                       ib, p, bx, wh, mono_r);
+              sc = sc1;
+            } else {
+              nc = stage_walls<false, Poly, Batched, Moving, kFriction>(ws, w, nullptr, ib, ie, ib,
+                                                                        p, bx, wh, mono_r);
             }
 #pragma omp simd
             for (index_t c = 0; c < nc; ++c) {

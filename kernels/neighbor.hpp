@@ -60,6 +60,14 @@ void pair_history_to_slots(const NeighborView& nl, const PairView& pv, bool on_d
 // Records the current positions as the reference for the skin test.
 void mark_reference_positions(const ParticleView& p, bool on_device);
 
+// The grains that may touch the side wall of radius R before the list is rebuilt, ascending, into
+// `out` (n entries); returns their count. Judged at the reference positions (x0, y0): until the
+// next build no grain moves more than half the skin from them, so a grain further than `skin`
+// from the wall cannot reach it, and one with a side-wall history is kept whatever its place.
+// A host loop over host data, for the vector force instances (WallHistoryView::side_near).
+index_t near_side_wall(const ParticleView& p, const WallHistoryView& wh, real radius, real skin,
+                       index_t* out);
+
 // dst[k] = src[perm[k]] for k < n * width (width consecutive entries per grain).
 void gather_real(const real* src, real* dst, const index_t* perm, index_t n, index_t width,
                  bool on_device);

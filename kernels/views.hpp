@@ -86,6 +86,10 @@ inline constexpr int kWallFloor = 0, kWallSide = 1, kWallLid = 2, kNumWalls = 3;
 struct WallHistoryView {
   index_t n = 0;
   real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;  // [kNumWalls*n], wall-major
+  // The grains that may touch the side wall before the next list build, ascending
+  // (near_side_wall); every other grain is apart from it with no history. nullptr: test them all.
+  const index_t* side_near = nullptr;
+  index_t side_near_count = 0;
 };
 
 // Per-grain energy ledger, filled only by kernels instantiated with energy tallies on.

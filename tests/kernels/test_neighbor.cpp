@@ -195,6 +195,74 @@ TEST(NeighborList, CompactPairsCoverEverySlotOnce) {
   EXPECT_EQ(lost, 0);
 }
 
+// The side wall's near list (WallHistoryView::side_near) lets the force kernel test only its
+// grains, so it must hold every grain that can touch the wall before the next list build: any
+// grain moved by up to half the skin from where the list was judged (here straight at the wall,
+// the worst case, and in random directions), and every grain holding a side-wall history
+// wherever it is. With no skin it is the kernel's own test on the same values. Tolerance 0: a
+// grain missed is a lost contact.
+TEST(NeighborList, NearSideWallHoldsEveryGrainThatCanTouchIt) {
+  std::mt19937_64 gen(29);
+  std::uniform_real_distribution<double> u(0, 1);
+  const double R = 0.012, skin = 5.1e-5;
+  const index_t n = 20000;
+  Cloud c;
+  std::vector<real> hx(3 * n, 0), hy(3 * n, 0), hz(3 * n, 0);
+  for (index_t i = 0; i < n; ++i) {
+    const double r = u(gen) < 0.5 ? 5e-4 : 6e-4;
+    // Half the grains within a few skins of the wall, where the list's edge lies.
+    const double rho = u(gen) < 0.5 ? (R - r) * std::sqrt(u(gen)) : R - r - 4 * skin * u(gen) + skin * u(gen);
+    const double phi = 2 * M_PI * u(gen);
+    c.add(rho * std::cos(phi), rho * std::sin(phi), 0.01 * u(gen), r, i);
+    c.x0.back() = c.x.back();
+    c.y0.back() = c.y.back();
+  }
+  // A few grains far from the wall still hold a history (one component each; a -0 counts too).
+  for (index_t i = 0; i < n; i += 997) (i % 3 == 0 ? hx : i % 3 == 1 ? hy : hz)[kWallSide * n + i] = i % 2 ? -0.0 : 1e-9;
+  WallHistoryView wh;
+  wh.n = n;
+  wh.xi_x = hx.data(); wh.xi_y = hy.data(); wh.xi_z = hz.data();
+  long missed = 0, touching = 0, hist_missed = 0;
+  index_t listed_count = 0;
+  for (const double sk : {skin, 0.0}) {
+    std::vector<index_t> list(n, -1);
+    const index_t m = near_side_wall(c.view(), wh, static_cast<real>(R), static_cast<real>(sk), list.data());
+    const std::set<index_t> listed(list.begin(), list.begin() + m);
+    EXPECT_TRUE(std::is_sorted(list.begin(), list.begin() + m));
+    EXPECT_EQ(listed.size(), static_cast<std::size_t>(m));
+    if (sk > 0) listed_count = m;
+    for (index_t i = 0; i < n; i += 997) hist_missed += !listed.count(i);
+    for (const int how : {0, 1, 2}) {
+      for (index_t i = 0; i < n; ++i) {
+        // 0: where the list was judged; 1: half the skin straight out; 2: half the skin at random.
+        const double rho0 = std::hypot(c.x0[i], c.y0[i]);
+        double ex = c.x0[i] / rho0, ey = c.y0[i] / rho0;
+        if (how == 2) {
+          const double a = 2 * M_PI * u(gen);
+          ex = std::cos(a);
+          ey = std::sin(a);
+        }
+        const double step = how == 0 ? 0.0 : 0.5 * sk;
+        const real x = static_cast<real>(c.x0[i] + step * ex), y = static_cast<real>(c.y0[i] + step * ey);
+        const real lim = static_cast<real>(R) - c.r[i];
+        if (x * x + y * y > lim * lim) {  // the force kernel's side-wall test
+          ++touching;
+          missed += !listed.count(i);
+        }
+      }
+    }
+  }
+  std::cout << "[neighbor] side wall's near list: " << listed_count << " of " << n
+            << " grains at a skin of 51 um; grains touching after moving up to half the skin: " << touching
+            << ", of them not listed: " << missed << "; grains with a history not listed: " << hist_missed
+            << " (tolerance 0)\n";
+  EXPECT_GT(touching, 1000);
+  EXPECT_EQ(missed, 0);
+  EXPECT_EQ(hist_missed, 0);
+  // A filter, not everything: the grains far from the wall are left out.
+  EXPECT_LT(listed_count, n * 3 / 4);
+}
+
 // The three-loop scan against a serial one: sizes at and around the chunk edges, in place and not,
 // on one thread and on all of them (integer sums: equal, not close).
 TEST(Scan, ChunkedScanEqualsTheSerialScan) {

@@ -5,10 +5,10 @@
 
 #include <algorithm>
 #include <bit>
-#include <cstdint>
-#include <type_traits>
 #include <cmath>
+#include <cstdint>
 #include <limits>
+#include <type_traits>
 
 namespace tapdem {
 

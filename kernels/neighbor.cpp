@@ -168,11 +168,14 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
       for (index_t dy = -1; dy <= 1; ++dy) {
         const index_t yy = cy + dy;
         if (yy < 0 || yy >= ny) continue;
-        for (index_t dx = -1; dx <= 1; ++dx) {
-          const index_t xx = cx + dx;
-          if (xx < 0 || xx >= nx) continue;
-          const index_t cell = base + (zz * ny + yy) * nx + xx;
-          for (index_t a = start[cell]; a < start[cell + 1]; ++a) {
+        // The row's three cells lie next to each other in the sorted grains (x is the fastest
+        // cell index): one run of candidates, where a loop per cell exited unpredictably after
+        // its one or two grains.
+        {
+          const index_t row0 = base + (zz * ny + yy) * nx;
+          const index_t a0 = start[row0 + std::max<index_t>(cx - 1, 0)];
+          const index_t a1 = start[row0 + std::min<index_t>(cx + 1, nx - 1) + 1];
+          for (index_t a = a0; a < a1; ++a) {
             const index_t j = sorted[a];
             if (j == i) continue;
             const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];

@@ -92,14 +92,6 @@ struct BusyClock {
 #define TAPDEM_GRAIN_LOOP(on_device)
 #endif
 
-// Whether a stored tangential displacement is anything but +0 in all three components: one integer
-// test where three float compares cost six branches (NaN checks) on every idle slot and wall.
-// A -0 counts as set and is cleared to +0, which no force can tell apart.
-inline bool history_set(real a, real b, real c) {
-  using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
-  return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
-}
-
 // What the law needs of a pair's two grains: their separation, the sum and product of their radii,
 // their summed inverse mass, the relative velocity and (with friction) r_i w_i + r_j w_j, summed in
 // an order-free way so the law is antisymmetric: the partner's side would see exactly the opposite
@@ -498,41 +490,28 @@ template <bool Listed, bool Poly, bool Batched, bool Moving, bool Friction>
   return nc;
 }
 
-// Whether the scalar staging of wall w would do anything in the grains [ib, ie): a grain that
-// may touch it (the test's first comparison, so a superset of wall_gap's contacts) or that holds
-// a history to clear. One branch-free vector sweep: most blocks of a pile lie far from the floor
-// and the lid, and a scalar test per grain cost more than the few contacts' law.
+// Whether the scalar staging of the floor or the lid (w) would do anything in the grains
+// [ib, ie): a grain that may touch it (wall_gap's test on the same values) or that holds a
+// history to clear. One branch-free vector sweep: most blocks of a pile lie far from both, and a
+// scalar test per grain cost more than the few contacts' law. (The side wall has its near list.)
 template <bool Poly, bool Batched, bool Friction>
-[[gnu::noinline]] bool wall_block_busy(int w, index_t ib, index_t ie, index_t n, const real* x,
-                                       const real* y, const real* z, const real* rad, real mono_r,
-                                       const index_t* pile, const ContainerState& bx,
-                                       const real* whx, const real* why, const real* whz) {
-  using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
-  const real R = bx.radius;
-  bits any = 0;
-  if (w == kWallSide) {
+[[gnu::noinline]] bool wall_block_busy(int w, index_t ib, index_t ie, index_t n, const real* z,
+                                       const real* rad, real mono_r, const index_t* pile,
+                                       const ContainerState& bx, const real* whx, const real* why,
+                                       const real* whz) {
+  const bool floor = w == kWallFloor;
+  int any = 0;
 #pragma omp simd reduction(| : any)
-    for (index_t i = ib; i < ie; ++i) {
-      const real ri = Poly ? rad[i] : mono_r;
-      const real lim = R - ri;
-      any |= (x[i] * x[i] + y[i] * y[i] > lim * lim) ? bits(1) : bits(0);
+  for (index_t i = ib; i < ie; ++i) {
+    const real ri = Poly ? rad[i] : mono_r;
+    const index_t q = Batched ? pile[i] : 0;
+    const real delta = floor ? ri - (z[i] - bx.z_floor[q]) : ri - (bx.z_lid[q] - z[i]);
+    int touch = delta <= real(0) ? 0 : 1;
+    if constexpr (Friction) {
+      const index_t h = w * n + i;
+      touch |= history_set(whx[h], why[h], whz[h]) ? 1 : 0;
     }
-  } else {
-    const bool floor = w == kWallFloor;
-#pragma omp simd reduction(| : any)
-    for (index_t i = ib; i < ie; ++i) {
-      const real ri = Poly ? rad[i] : mono_r;
-      const index_t q = Batched ? pile[i] : 0;
-      const real delta = floor ? ri - (z[i] - bx.z_floor[q]) : ri - (bx.z_lid[q] - z[i]);
-      any |= (delta <= real(0)) ? bits(0) : bits(1);
-    }
-  }
-  if constexpr (Friction) {
-    const index_t h = w * n;
-#pragma omp simd reduction(| : any)
-    for (index_t i = ib; i < ie; ++i)
-      any |= std::bit_cast<bits>(whx[h + i]) | std::bit_cast<bits>(why[h + i]) |
-             std::bit_cast<bits>(whz[h + i]);
+    any |= touch;
   }
   return any != 0;
 }
@@ -968,8 +947,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           for (int w = 0; w < kNumWalls; ++w) {
             if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;
             const bool listed = w == kWallSide && wh.side_near != nullptr;
-            if (!listed && !wall_block_busy<Poly, Batched, kFriction>(w, ib, ie, n, x, y, z, rad,
-                                                                      mono_r, pile, bx, whx, why, whz))
+            if (w != kWallSide && !wall_block_busy<Poly, Batched, kFriction>(
+                                      w, ib, ie, n, z, rad, mono_r, pile, bx, whx, why, whz))
               continue;
             WallStage ws;
             index_t nc;

@@ -4,11 +4,8 @@
 #include "reduce.hpp"
 
 #include <algorithm>
-#include <bit>
 #include <cmath>
-#include <cstdint>
 #include <limits>
-#include <type_traits>
 
 namespace tapdem {
 
@@ -323,18 +320,15 @@ index_t near_side_wall(const ParticleView& p, const WallHistoryView& wh, real ra
                        index_t* out) {
   const index_t n = p.n;
   const real *x0 = p.x0, *y0 = p.y0, *rad = p.radius;
-  const real* hist[3] = {wh.xi_x, wh.xi_y, wh.xi_z};
   index_t m = 0;
   for (index_t i = 0; i < n; ++i) {
     // The force kernel's test is x^2 + y^2 > (R - r)^2; with skin = 0 this is the same test on
     // the same values (the list is then rebuilt whenever a grain moves).
     const real lim = radius - rad[i] - skin;
     bool near = !(lim > real(0)) || x0[i] * x0[i] + y0[i] * y0[i] > lim * lim;
-    // Any bit set, as the kernel's history test (a -0 would be cleared there).
-    using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
-    for (const real* h : hist)
-      if (h != nullptr && std::bit_cast<bits>(h[static_cast<std::size_t>(kWallSide) * n + i]) != 0)
-        near = true;
+    // The kernel's own history test, so a grain it would clear (a -0 too) is listed.
+    const std::size_t h = static_cast<std::size_t>(kWallSide) * n + i;
+    if (wh.xi_x != nullptr && history_set(wh.xi_x[h], wh.xi_y[h], wh.xi_z[h])) near = true;
     out[m] = i;
     m += near ? 1 : 0;
   }

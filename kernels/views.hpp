@@ -1,6 +1,10 @@
 // Plain structure-of-arrays views the kernels read and write; the host owns the storage.
 #pragma once
 
+#include <bit>
+#include <cstdint>
+#include <type_traits>
+
 #include "config.hpp"
 
 namespace tapdem {
@@ -80,6 +84,15 @@ struct PairView {
   // barriers' waits left out; nullptr: not timed.
   double* busy = nullptr;
 };
+
+// Whether a stored tangential displacement is anything but +0 in all three components: one integer
+// test where three float compares cost six branches (NaN checks) on every idle slot and wall.
+// A -0 counts as set and is cleared to +0, which no force can tell apart. Always inlined, as
+// every force instance (each built for its own instruction set) calls it.
+TAPDEM_ALWAYS_INLINE bool history_set(real a, real b, real c) {
+  using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
+  return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
+}
 
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.
 inline constexpr int kWallFloor = 0, kWallSide = 1, kWallLid = 2, kNumWalls = 3;

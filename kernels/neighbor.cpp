@@ -16,6 +16,40 @@ inline index_t clamp_cell(real u, index_t n) {
   index_t c = static_cast<index_t>(u);
   return c < 0 ? 0 : (c >= n ? n - 1 : c);
 }
+
+#if !TAPDEM_OFFLOAD
+// A row's m partners (memory indices in idx) put in partner-id order, ids into pid; ties keep
+// their order, as the device loop's insertion does. Up to kRank partners each takes its place by
+// counting the smaller ids (no branch); a longer row is sorted by insertion.
+void order_by_id(index_t* idx, index_t* pid, index_t m, const index_t* id) {
+  constexpr index_t kRank = 64;
+  if (m <= kRank) {
+    index_t hid[kRank], hj[kRank];
+    for (index_t s = 0; s < m; ++s) {
+      hj[s] = idx[s];
+      hid[s] = id[hj[s]];
+    }
+    for (index_t s = 0; s < m; ++s) {
+      index_t rank = 0;
+      for (index_t t = 0; t < m; ++t) rank += ((hid[t] < hid[s]) | ((hid[t] == hid[s]) & (t < s))) ? 1 : 0;
+      idx[rank] = hj[s];
+      pid[rank] = hid[s];
+    }
+    return;
+  }
+  for (index_t s = 0; s < m; ++s) {
+    const index_t j = idx[s], jid = id[j];
+    index_t q = s - 1;
+    while (q >= 0 && pid[q] > jid) {
+      pid[q + 1] = pid[q];
+      idx[q + 1] = idx[q];
+      --q;
+    }
+    pid[q + 1] = jid;
+    idx[q + 1] = j;
+  }
+}
+#endif
 }  // namespace
 
 void bounding_box(const ParticleView& p, real lo[3], real hi[3], bool on_device) {
@@ -148,17 +182,21 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
   real *nxx = fresh.xi_x, *nxy = fresh.xi_y, *nxz = fresh.xi_z;
   const index_t *ocnt = old.count, *opid = old.partner_id;
   const real *oxx = old.xi_x, *oxy = old.xi_y, *oxz = old.xi_z;
-  const index_t nx = g.nx, ny = g.ny, nz = g.nz, pile_cells = g.ncell();
+  const index_t nx = g.nx, ny = g.ny, nz = g.nz, pile_cells = g.ncell(), piles = g.piles;
   index_t most = 0;
 
   TAPDEM_PARALLEL_FOR_MAX(on_device, most)
   for (index_t i = 0; i < n; ++i) {
     const real xi = x[i], yi = y[i], zi = z[i], ri = rad[i];
-    const index_t base = key[i] / pile_cells * pile_cells;  // first cell of this grain's pile
-    const index_t k = key[i] - base;
-    const index_t cx = k % nx, cy = (k / nx) % ny, cz = k / (nx * ny);
+    // The grain's pile's first cell and the cell's coordinates, in two divisions where there were
+    // four (a division takes tens of cycles; a rebuild visits every grain).
+    const index_t ki = key[i];
+    const index_t base = piles > 1 ? ki / pile_cells * pile_cells : 0;
+    const index_t k = ki - base, layer = nx * ny;
+    const index_t cz = k / layer, kr = k - cz * layer, cy = kr / nx, cx = kr - cy * nx;
     index_t m = 0;
     const index_t row = i * stride;
+#if TAPDEM_OFFLOAD
     for (index_t dz = -1; dz <= 1; ++dz) {
       const index_t zz = cz + dz;
       if (zz < 0 || zz >= nz) continue;
@@ -196,6 +234,35 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
         }
       }
     }
+#else
+    // On the host the test has no branch: about one candidate in four is listed, so a branch on it
+    // mispredicted at every few candidates. Every candidate is written at the row's next free slot
+    // and kept by counting it; the hits are then put in partner-id order by rank. A row that
+    // overflows is not ordered: the caller grows the rows and builds again.
+    index_t spill = 0;  // where candidates go once the row is full
+    for (index_t dz = -1; dz <= 1; ++dz) {
+      const index_t zz = cz + dz;
+      if (zz < 0 || zz >= nz) continue;
+      for (index_t dy = -1; dy <= 1; ++dy) {
+        const index_t yy = cy + dy;
+        if (yy < 0 || yy >= ny) continue;
+        // The row's three cells lie next to each other in the sorted grains (x is the fastest
+        // cell index): one run of candidates.
+        const index_t row0 = base + (zz * ny + yy) * nx;
+        const index_t a0 = start[row0 + std::max<index_t>(cx - 1, 0)];
+        const index_t a1 = start[row0 + std::min<index_t>(cx + 1, nx - 1) + 1];
+        for (index_t a = a0; a < a1; ++a) {
+          const index_t j = sorted[a];
+          const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
+          const real cut = ri + rad[j] + skin;
+          const bool hit = (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
+          *(m < stride ? idx + row + m : &spill) = j;
+          m += hit ? 1 : 0;
+        }
+      }
+    }
+    if (m <= stride) order_by_id(idx + row, pid + row, m, id);
+#endif
     most = std::max(most, m);
     const index_t mm = m < stride ? m : stride;
     cnt[i] = mm;
@@ -251,12 +318,23 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
       // Every partner must list me back, or it misses the force: binary search for me in its
       // row (sorted by partner id). A lower partner owns the pair: the slot points at its copy.
       const index_t j = idx[row + s], jrow = j * stride;
-      index_t a = 0, b = cnt[j];
+      index_t a = 0;
+#if TAPDEM_OFFLOAD
+      index_t b = cnt[j];
       while (a < b) {
         const index_t c = (a + b) / 2;
         if (pid[jrow + c] < me) a = c + 1;
         else b = c;
       }
+#else
+      // On the host, the same place (the lower bound of me in a sorted row) as the number of the
+      // row's partners below me, counted over the whole row as vectors: a binary search's loads
+      // depend on each other and its exit mispredicts.
+      {
+        const index_t cj = cnt[j];
+        for (index_t c = 0; c < stride; ++c) a += ((c < cj) & (pid[jrow + c] < me)) ? 1 : 0;
+      }
+#endif
       const bool found = a < cnt[j] && pid[jrow + a] == me;
       bad += found ? 0 : 1;
       if (s < lo) {

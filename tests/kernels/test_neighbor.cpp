@@ -17,11 +17,12 @@
 namespace tapdem {
 namespace {
 
-void expect_matches_brute_force(Cloud& c, real skin, const char* what, index_t max_cells = 100000) {
+void expect_matches_brute_force(Cloud& c, real skin, const char* what, index_t max_cells = 100000,
+                                index_t stride = 64) {
   const index_t n = static_cast<index_t>(c.x.size());
-  Lists old(n, 64), fresh(n, 64);
+  Lists old(n, stride), fresh(n, stride);
   const index_t most = build(c, skin, old, fresh, max_cells);
-  ASSERT_LE(most, 64) << what;
+  ASSERT_LE(most, stride) << what;
   long pairs = 0, mismatches = 0;
   for (index_t i = 0; i < n; ++i) {
     std::set<index_t> brute;
@@ -31,13 +32,13 @@ void expect_matches_brute_force(Cloud& c, real skin, const char* what, index_t m
       const double cut = c.r[i] + c.r[j] + skin;
       if (dx * dx + dy * dy + dz * dz < cut * cut) brute.insert(c.id[j]);
     }
-    std::set<index_t> listed(fresh.pid.begin() + i * 64, fresh.pid.begin() + i * 64 + fresh.count[i]);
+    std::set<index_t> listed(fresh.pid.begin() + i * stride, fresh.pid.begin() + i * stride + fresh.count[i]);
     pairs += static_cast<long>(brute.size());
     if (brute != listed) ++mismatches;
     // Rows are sorted by partner id (the force sum order relies on it).
-    EXPECT_TRUE(std::is_sorted(fresh.pid.begin() + i * 64, fresh.pid.begin() + i * 64 + fresh.count[i]));
+    EXPECT_TRUE(std::is_sorted(fresh.pid.begin() + i * stride, fresh.pid.begin() + i * stride + fresh.count[i]));
     for (index_t s = 0; s < fresh.count[i]; ++s)
-      EXPECT_EQ(c.id[fresh.index[i * 64 + s]], fresh.pid[i * 64 + s]);
+      EXPECT_EQ(c.id[fresh.index[i * stride + s]], fresh.pid[i * stride + s]);
   }
   std::cout << "[neighbor] " << what << ": n = " << n << ", listed pairs = " << pairs
             << ", rows differing from brute force = " << mismatches << " (tolerance 0)\n";
@@ -69,6 +70,25 @@ TEST(NeighborList, AllInOneCellMatchesBruteForce) {
   std::uniform_real_distribution<double> u(0, 2e-4);
   for (int i = 0; i < 40; ++i) c.add(u(gen), u(gen), u(gen), 0.5e-3, 39 - i);
   expect_matches_brute_force(c, 0.1e-3, "all grains in one cell");
+  expect_matches_brute_force(c, 0.1e-3, "all grains in one cell, rows exactly full", 100000, 39);
+}
+
+TEST(NeighborList, RowsLongerThanTheRankBufferAndOverflowingRows) {
+  // 100 mutual neighbours: rows of 99 partners, more than the host's rank ordering takes (64), so
+  // they are ordered by its insertion instead.
+  Cloud c;
+  std::mt19937_64 gen(5);
+  std::uniform_real_distribution<double> u(0, 2e-4);
+  for (int i = 0; i < 100; ++i) c.add(u(gen), u(gen), u(gen), 0.5e-3, (i * 37) % 100);
+  expect_matches_brute_force(c, 0.1e-3, "99 partners a row", 100000, 128);
+  // Rows exactly full: no candidate tested after the last hit may take its slot.
+  expect_matches_brute_force(c, 0.1e-3, "99 partners in rows of 99", 100000, 99);
+  // Rows too short for them: the count says by how much, so the caller can grow the rows.
+  const index_t n = static_cast<index_t>(c.x.size());
+  for (const index_t stride : {16, 1}) {
+    Lists old(n, stride), fresh(n, stride);
+    EXPECT_EQ(build(c, 0.1e-3, old, fresh), 99) << "stride " << stride;
+  }
 }
 
 TEST(NeighborList, GrainsExactlyOnCellFaces) {

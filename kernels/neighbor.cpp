@@ -188,8 +188,8 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
   TAPDEM_PARALLEL_FOR_MAX(on_device, most)
   for (index_t i = 0; i < n; ++i) {
     const real xi = x[i], yi = y[i], zi = z[i], ri = rad[i];
-    // The grain's pile's first cell and the cell's coordinates, in two divisions where there were
-    // four (a division takes tens of cycles; a rebuild visits every grain).
+    // The grain's pile's first cell and the cell's coordinates, in two integer divisions where
+    // there were four: they are among the slowest instructions, and a rebuild visits every grain.
     const index_t ki = key[i];
     const index_t base = piles > 1 ? ki / pile_cells * pile_cells : 0;
     const index_t k = ki - base, layer = nx * ny;
@@ -315,8 +315,8 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
     const index_t row = i * stride, m = cnt[i], me = id[i], lo = lower[i];
     index_t bad = 0;
     for (index_t s = 0; s < m; ++s) {
-      // Every partner must list me back, or it misses the force: binary search for me in its
-      // row (sorted by partner id). A lower partner owns the pair: the slot points at its copy.
+      // Every partner must list me back, or it misses the force: my place in its row (sorted by
+      // partner id). A lower partner owns the pair: the slot points at its copy.
       const index_t j = idx[row + s], jrow = j * stride;
       index_t a = 0;
 #if TAPDEM_OFFLOAD

@@ -445,7 +445,6 @@ template <bool Listed, bool Poly, bool Batched, bool Moving, bool Friction>
                                       index_t k1, index_t base, const ParticleView& p,
                                       const ContainerState& bx, const WallHistoryView& wh,
                                       real mono_r) {
-  constexpr bool kFriction = Friction;
   const real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
   const real *wx = p.wx, *wy = p.wy, *wz = p.wz, *rad = p.radius, *inv_mass = p.inv_mass;
   real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
@@ -461,7 +460,7 @@ template <bool Listed, bool Poly, bool Batched, bool Moving, bool Friction>
     wall_gap(w, x[i], y[i], z[i], ri, bx.z_floor[q], bx.z_lid[q], R, delta, nx, ny, nz);
     const index_t h = w * n + i;
     if (delta <= real(0)) {
-      if constexpr (kFriction) {
+      if constexpr (Friction) {
         if (history_set(whx[h], why[h], whz[h])) whx[h] = why[h] = whz[h] = real(0);
       }
       continue;
@@ -477,7 +476,7 @@ template <bool Listed, bool Poly, bool Batched, bool Moving, bool Friction>
     ws.vy[nc] = vy[i];
     ws.vz[nc] = vz[i];
     ws.vw[nc] = Moving ? bx.vz[q] : real(0);
-    if constexpr (kFriction) {
+    if constexpr (Friction) {
       ws.wx[nc] = wx[i];
       ws.wy[nc] = wy[i];
       ws.wz[nc] = wz[i];

@@ -196,7 +196,13 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
     const index_t cz = k / layer, kr = k - cz * layer, cy = kr / nx, cx = kr - cy * nx;
     index_t m = 0;
     const index_t row = i * stride;
-#if TAPDEM_OFFLOAD
+#if !TAPDEM_OFFLOAD
+    // On the host the test has no branch: about one candidate in four is listed, so a branch on it
+    // mispredicted at every few candidates. Every candidate is written at the row's next free slot
+    // and kept by counting it; the hits are then put in partner-id order by rank. A row that
+    // overflows is not ordered: the caller grows the rows and builds again.
+    index_t spill = 0;  // where candidates go once the row is full
+#endif
     for (index_t dz = -1; dz <= 1; ++dz) {
       const index_t zz = cz + dz;
       if (zz < 0 || zz >= nz) continue;
@@ -206,48 +212,6 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
         // The row's three cells lie next to each other in the sorted grains (x is the fastest
         // cell index): one run of candidates, where a loop per cell exited unpredictably after
         // its one or two grains.
-        {
-          const index_t row0 = base + (zz * ny + yy) * nx;
-          const index_t a0 = start[row0 + std::max<index_t>(cx - 1, 0)];
-          const index_t a1 = start[row0 + std::min<index_t>(cx + 1, nx - 1) + 1];
-          for (index_t a = a0; a < a1; ++a) {
-            const index_t j = sorted[a];
-            if (j == i) continue;
-            const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
-            const real cut = ri + rad[j] + skin;
-            if (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) {
-              if (m < stride) {
-                // Insertion by partner id keeps the row sorted as it grows.
-                const index_t jid = id[j];
-                index_t q = m - 1;
-                while (q >= 0 && pid[row + q] > jid) {
-                  pid[row + q + 1] = pid[row + q];
-                  idx[row + q + 1] = idx[row + q];
-                  --q;
-                }
-                pid[row + q + 1] = jid;
-                idx[row + q + 1] = j;
-              }
-              ++m;
-            }
-          }
-        }
-      }
-    }
-#else
-    // On the host the test has no branch: about one candidate in four is listed, so a branch on it
-    // mispredicted at every few candidates. Every candidate is written at the row's next free slot
-    // and kept by counting it; the hits are then put in partner-id order by rank. A row that
-    // overflows is not ordered: the caller grows the rows and builds again.
-    index_t spill = 0;  // where candidates go once the row is full
-    for (index_t dz = -1; dz <= 1; ++dz) {
-      const index_t zz = cz + dz;
-      if (zz < 0 || zz >= nz) continue;
-      for (index_t dy = -1; dy <= 1; ++dy) {
-        const index_t yy = cy + dy;
-        if (yy < 0 || yy >= ny) continue;
-        // The row's three cells lie next to each other in the sorted grains (x is the fastest
-        // cell index): one run of candidates.
         const index_t row0 = base + (zz * ny + yy) * nx;
         const index_t a0 = start[row0 + std::max<index_t>(cx - 1, 0)];
         const index_t a1 = start[row0 + std::min<index_t>(cx + 1, nx - 1) + 1];
@@ -256,11 +220,29 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
           const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
           const real cut = ri + rad[j] + skin;
           const bool hit = (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
+#if TAPDEM_OFFLOAD
+          if (!hit) continue;
+          if (m < stride) {
+            // Insertion by partner id keeps the row sorted as it grows.
+            const index_t jid = id[j];
+            index_t q = m - 1;
+            while (q >= 0 && pid[row + q] > jid) {
+              pid[row + q + 1] = pid[row + q];
+              idx[row + q + 1] = idx[row + q];
+              --q;
+            }
+            pid[row + q + 1] = jid;
+            idx[row + q + 1] = j;
+          }
+          ++m;
+#else
           *(m < stride ? idx + row + m : &spill) = j;
           m += hit ? 1 : 0;
+#endif
         }
       }
     }
+#if !TAPDEM_OFFLOAD
     if (m <= stride) order_by_id(idx + row, pid + row, m, id);
 #endif
     most = std::max(most, m);

@@ -17,6 +17,19 @@ inline index_t clamp_cell(real u, index_t n) {
   return c < 0 ? 0 : (c >= n ? n - 1 : c);
 }
 
+// Partner j (id jid) into the first m + 1 places of a row whose first m are in partner-id order;
+// a tie goes after its equals.
+inline void insert_by_id(index_t* idx, index_t* pid, index_t m, index_t j, index_t jid) {
+  index_t q = m - 1;
+  while (q >= 0 && pid[q] > jid) {
+    pid[q + 1] = pid[q];
+    idx[q + 1] = idx[q];
+    --q;
+  }
+  pid[q + 1] = jid;
+  idx[q + 1] = j;
+}
+
 #if !TAPDEM_OFFLOAD
 // A row's m partners (memory indices in idx) put in partner-id order, ids into pid; ties keep
 // their order, as the device loop's insertion does. Up to kRank partners each takes its place by
@@ -38,15 +51,8 @@ void order_by_id(index_t* idx, index_t* pid, index_t m, const index_t* id) {
     return;
   }
   for (index_t s = 0; s < m; ++s) {
-    const index_t j = idx[s], jid = id[j];
-    index_t q = s - 1;
-    while (q >= 0 && pid[q] > jid) {
-      pid[q + 1] = pid[q];
-      idx[q + 1] = idx[q];
-      --q;
-    }
-    pid[q + 1] = jid;
-    idx[q + 1] = j;
+    const index_t j = idx[s];
+    insert_by_id(idx, pid, s, j, id[j]);
   }
 }
 #endif
@@ -222,18 +228,8 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
           const bool hit = (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
 #if TAPDEM_OFFLOAD
           if (!hit) continue;
-          if (m < stride) {
-            // Insertion by partner id keeps the row sorted as it grows.
-            const index_t jid = id[j];
-            index_t q = m - 1;
-            while (q >= 0 && pid[row + q] > jid) {
-              pid[row + q + 1] = pid[row + q];
-              idx[row + q + 1] = idx[row + q];
-              --q;
-            }
-            pid[row + q + 1] = jid;
-            idx[row + q + 1] = j;
-          }
+          // Insertion by partner id keeps the row sorted as it grows.
+          if (m < stride) insert_by_id(idx + row, pid + row, m, j, id[j]);
           ++m;
 #else
           *(m < stride ? idx + row + m : &spill) = j;

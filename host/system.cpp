@@ -326,6 +326,8 @@ std::size_t System::buffer_bytes() const {
                         &pair_second_, &pair_slot_})
     add(*v);
   add(side_near_);
+  add(cross_);
+  add(cross_slot_);
   add(hot_);
   add(live_);
   for (const auto* v : {&work_contact_, &work_wall_, &power_contact_, &power_wall_, &scratch_double_,
@@ -586,6 +588,8 @@ void System::link_pair_scratch() {
                          std::to_string(slots) + " slots): internal error, please report");
   npairs_ = np;
   live_known_ = false;  // new pair numbers
+  ncross_ = 0;          // link_pairs pointed every slot at its pair again
+  cross_split_.clear();
   if (torque) pair_history_from_slots(nview(cur_), pairview(), on_device_);
   if (!pack_.empty()) {
     // How far apart in memory a pair's grains lie, so the force kernel tests its rows' reach
@@ -815,8 +819,45 @@ PairView System::force_pairview(std::int64_t touching) {
     v.split_threads = threads;
     v.busy = busy_.data();
   }
+  if (!mapped_ && threads > 1 && g_host_parallel) {
+    if (v.split == nullptr) {
+      split_.resize(static_cast<std::size_t>(threads) + 1);
+      even_split(n_, threads, split_.data());
+    }
+    sync_cross(split_.data(), threads);
+  } else {
+    sync_cross(nullptr, 0);
+  }
+  if (ncross_ > 0) {
+    v.cross = cross_.data();
+    v.ncross = ncross_;
+  }
 #endif
   return v;
+}
+
+void System::sync_cross(const index_t* split, int threads) {
+  const auto len = static_cast<std::size_t>(threads) + 1;
+  if (split != nullptr && !cross_split_.empty() && cross_split_.size() == len &&
+      std::equal(cross_split_.begin(), cross_split_.end(), split))
+    return;
+  const PairView pv = pairview();
+  if (ncross_ > 0) unlink_cross_pairs(pv, cross_.data(), cross_slot_.data(), ncross_);
+  ncross_ = 0;
+  cross_split_.clear();
+  if (split == nullptr || npairs_ == 0) return;
+  cross_split_.assign(split, split + len);
+  bool linked = false;
+  const auto room = static_cast<index_t>(cross_.size());
+  const index_t need = link_cross_pairs(pv, n_, split, threads, pack_reach_, cross_.data(),
+                                        cross_slot_.data(), room, &linked);
+  if (!linked && need > room && npairs_ + need <= pv.capacity) {
+    cross_.resize(static_cast<std::size_t>(need + need / 4 + 64));
+    cross_slot_.resize(cross_.size());
+    link_cross_pairs(pv, n_, split, threads, pack_reach_, cross_.data(), cross_slot_.data(),
+                     static_cast<index_t>(cross_.size()), &linked);
+  }
+  ncross_ = linked ? need : 0;
 }
 
 // Enough calls that a thread's busy time is not one preemption, few enough to follow a tap's

@@ -203,6 +203,9 @@ class System {
   WallHistoryView wview();
   PairView pairview();
   PairView force_pairview(std::int64_t touching);  // pairview() plus a sparse step's grain marks
+  // Links the crossing pairs (PairView::cross) for the threads' ranges split[0..threads], once per
+  // list and split; nullptr: unlinks them.
+  void sync_cross(const index_t* split, int threads);
   // forces_and_kick with the last call's contact count and, for a step, the fused first half.
   void forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first);
   void balance_threads();  // after a force call: every so often, moves the threads' cuts
@@ -263,6 +266,9 @@ class System {
   std::vector<index_t> split_;
   std::vector<double> busy_;
   int busy_calls_ = 0;
+  // PairView::cross for the split of cross_split_ (empty: none linked, every slot at its pair).
+  std::vector<index_t> cross_, cross_slot_, cross_split_;
+  index_t ncross_ = 0;
   std::vector<unsigned char> hot_;  // PairView::hot (vector instances only)
   std::vector<unsigned char> live_;  // PairView::live (with hot_)
   bool live_known_ = false;          // PairView::live_known for the next call

@@ -880,6 +880,23 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       }
     }
 #if !TAPDEM_OFFLOAD
+    if (pv.ncross > 0) {
+      // This thread's crossing pairs (PairView::cross) to the packed entries their partners read.
+      const index_t *cb = pv.cross, *ce = pv.cross + pv.ncross;
+      const index_t e0 = static_cast<index_t>(std::lower_bound(cb, ce, k0) - cb);
+      const index_t e1 = static_cast<index_t>(std::lower_bound(cb + e0, ce, k1) - cb);
+      for (index_t e = e0; e < e1; ++e) {
+        const index_t k = cb[e], d = np + e;
+        pfx[d] = pfx[k];
+        pfy[d] = pfy[k];
+        pfz[d] = pfz[k];
+        if constexpr (kFriction) {
+          pcx[d] = pcx[k];
+          pcy[d] = pcy[k];
+          pcz[d] = pcz[k];
+        }
+      }
+    }
     if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = static_cast<index_t>(touching);
 #endif
 #if !TAPDEM_OFFLOAD

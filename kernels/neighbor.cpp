@@ -331,6 +331,58 @@ index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView
   return missing;
 }
 
+index_t link_cross_pairs(const PairView& pv, index_t n, const index_t* split, int threads,
+                         index_t reach, index_t* cross, index_t* slot_of, index_t max, bool* linked) {
+  *linked = false;
+  const index_t np = pv.npairs, stride = pv.stride;
+  const index_t *second = pv.second, *offset = pv.offset, *lower = pv.lower;
+  index_t* pair = pv.pair;
+  if (threads < 2 || np == 0) return 0;
+  auto thread_of = [&](index_t i) {
+    return static_cast<index_t>(std::upper_bound(split, split + threads + 1, i) - split) - 1;
+  };
+  // A crossing pair's grains lie within `reach` of each other, and so of a cut between them: only
+  // the pairs of owners near a cut need a look (windows in cut order, overlaps looked at once).
+  index_t count = 0;
+  auto visit = [&](bool write) {
+    index_t done = 0;  // the owners below it have been looked at
+    for (int t = 1; t < threads; ++t) {
+      const index_t lo = reach < 0 ? 0 : std::max<index_t>(done, split[t] - reach);
+      const index_t hi = reach < 0 ? n : std::min<index_t>(n, split[t] + reach);
+      for (index_t i = std::max(lo, done); i < hi; ++i) {
+        const index_t ti = thread_of(i), end = i + 1 < n ? offset[i + 1] : np;
+        for (index_t k = offset[i]; k < end; ++k) {
+          const index_t j = second[k];
+          if (thread_of(j) == ti) continue;
+          if (write) {
+            // The partner's slot of this pair: one of its lower slots (the owner has the lower id).
+            const index_t row = j * stride;
+            index_t s = 0;
+            while (s < lower[j] && pair[row + s] != k) ++s;
+            cross[count] = k;
+            slot_of[count] = s < lower[j] ? row + s : -1;  // -1 only for an asymmetric list
+            if (s < lower[j]) pair[row + s] = np + count;
+          }
+          ++count;
+        }
+      }
+      done = std::max(done, hi);
+    }
+  };
+  visit(false);
+  const index_t need = count;
+  if (need == 0 || need > max || np + need > pv.capacity) return need;
+  count = 0;
+  visit(true);
+  *linked = true;
+  return need;
+}
+
+void unlink_cross_pairs(const PairView& pv, const index_t* cross, const index_t* slot_of, index_t count) {
+  for (index_t e = 0; e < count; ++e)
+    if (slot_of[e] >= 0) pv.pair[slot_of[e]] = cross[e];
+}
+
 void pair_history_from_slots(const NeighborView& nl, const PairView& pv, bool on_device) {
   (void)on_device;
   const index_t np = pv.npairs;

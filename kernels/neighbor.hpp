@@ -52,6 +52,17 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
 index_t link_pairs(const ParticleView& p, const NeighborView& nl, const PairView& pv,
                    index_t* npairs, bool on_device);
 
+// The pairs whose two grains fall in different ranges of split[0..threads] (the force kernel's
+// host threads), ascending, into cross[], and into slot_of[] each one's slot in its second grain's
+// row, which is pointed at entry pv.npairs + e of the result buffers (PairView::cross). Returns how
+// many there are; *linked tells whether they were written and the slots pointed, which needs
+// count <= max and pv.npairs + count <= pv.capacity (otherwise nothing changes). reach: the list's
+// largest |first - second| (-1: not known; every pair is looked at). A host loop over host data.
+index_t link_cross_pairs(const PairView& pv, index_t n, const index_t* split, int threads,
+                         index_t reach, index_t* cross, index_t* slot_of, index_t max, bool* linked);
+// Points the slots of a link_cross_pairs back at their pairs.
+void unlink_cross_pairs(const PairView& pv, const index_t* cross, const index_t* slot_of, index_t count);
+
 // Copies the tangential history of every pair between its slot in the neighbor list and the
 // compact pair list: into the pairs after linking, back into the slots before anything reads them.
 void pair_history_from_slots(const NeighborView& nl, const PairView& pv, bool on_device);

@@ -83,6 +83,14 @@ struct PairView {
   // [threads] host only: each host thread adds the seconds it spent working in this call, the
   // barriers' waits left out; nullptr: not timed.
   double* busy = nullptr;
+  // [ncross] host only, ascending: the pairs whose grains lie in different threads' ranges
+  // (link_cross_pairs). After pass 1 the thread that owns pair cross[e] copies its results to entry
+  // npairs + e of the result buffers, and the slot of its other grain reads them there: the other
+  // core then reads (and the owner next writes) a few packed lines instead of the lines of every
+  // pair around them (docs/performance.md). Whatever the split, every entry is copied by the
+  // thread that owns its pair, so the results never depend on it.
+  const index_t* cross = nullptr;
+  index_t ncross = 0;
 };
 
 // Whether a stored tangential displacement is anything but +0 in all three components: one integer

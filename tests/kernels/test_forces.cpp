@@ -217,9 +217,13 @@ TEST(Forces, PackedRowsStageThePairsBitForBit) {
 // *moved2: the largest squared displacement either way.
 // split: the threads' ranges (PairView::split; nullptr: the even split); busy, contacts: where the
 // threads' busy times and contact counts go (PairView::busy, PairView::contacts).
+// crossing: where to put how many pairs cross the ranges of cross_split (the split's if nullptr),
+// linked to packed copies (PairView::cross; crossing nullptr: none linked).
 std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, int threads,
                            bool fused, real limit, real* moved2, const index_t* split = nullptr,
-                           double* busy = nullptr, index_t* contacts = nullptr) {
+                           double* busy = nullptr, index_t* contacts = nullptr,
+                           index_t* crossing = nullptr,
+                           const std::vector<index_t>* cross_split = nullptr) {
   EXPECT_TRUE(set_force_isa(isa));
   const int before = omp_get_max_threads();
   omp_set_num_threads(threads);
@@ -258,12 +262,35 @@ std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, 
   pv.split_threads = threads;
   pv.busy = busy;
   pv.contacts = contacts;
+  std::vector<index_t> cross(s.first.size()), cross_slot(s.first.size());
+  if (crossing != nullptr) {
+    const std::vector<index_t> before_link = s.pair;
+    bool linked = false;
+    const index_t* at = cross_split != nullptr ? cross_split->data() : split;
+    const int parts = cross_split != nullptr ? static_cast<int>(cross_split->size()) - 1 : threads;
+    *crossing = link_cross_pairs(pv, n, at, parts, -1, cross.data(), cross_slot.data(),
+                                 static_cast<index_t>(cross.size()), &linked);
+    EXPECT_TRUE(linked || *crossing == 0);
+    std::size_t moved = 0;
+    for (std::size_t k = 0; k < s.pair.size(); ++k) moved += s.pair[k] != before_link[k];
+    EXPECT_EQ(moved, static_cast<std::size_t>(*crossing)) << "one slot redirected per crossing pair";
+    pv.cross = cross.data();
+    pv.ncross = *crossing;
+  }
   FirstHalf first{ip, limit};
   SecondHalf kick{ip, TallyView{}, fused ? &first : nullptr};
   if (!fused) *moved2 = integrate_first_half(p, ip, false);
   contact_forces(feat, p, s.nl.view(), pv, w, box, prm, nullptr, &kick, false);
   if (fused) *moved2 = first.moved2;
   omp_set_num_threads(before);
+  if (crossing != nullptr) {
+    // Unlinked, every slot points at its pair again: the list as link_pairs left it.
+    std::vector<index_t> linked_pair = s.pair;
+    unlink_cross_pairs(pv, cross.data(), cross_slot.data(), *crossing);
+    std::size_t moved = 0;
+    for (std::size_t k = 0; k < s.pair.size(); ++k) moved += s.pair[k] != linked_pair[k];
+    EXPECT_EQ(moved, static_cast<std::size_t>(*crossing));
+  }
   std::vector<real> out;
   for (const auto* v : {&s.c.x, &s.c.y, &s.c.z, &s.vx, &s.vy, &s.vz, &s.wx, &s.wy, &s.wz})
     out.insert(out.end(), v->begin(), v->end());
@@ -358,6 +385,54 @@ TEST(Forces, AnySplitOfTheThreadsGivesTheSameBits) {
         if (used && split[t + 1] == split[t]) EXPECT_EQ(touching[t], 0) << what << ", thread " << t;
         if (used && split[t + 1] > split[t] + 100) EXPECT_GT(touching[t], 0) << what << ", thread " << t;
       }
+    }
+  }
+  set_force_isa(before);
+}
+
+
+// The pairs whose grains two threads hold, read by the second grain from packed copies
+// (PairView::cross), give the bits of the plain list: for every instance, on two and three
+// threads, with the split the copies were linked for and with another one (each copy is still
+// made by the thread that owns its pair), and on one thread.
+TEST(Forces, CrossingPairsReadFromPackedCopiesGiveTheSameBits) {
+#if TAPDEM_OFFLOAD
+  GTEST_SKIP() << "the offload build runs each pass as one device loop: it has no host threads to split";
+#endif
+  const ForceIsa before = force_isa();
+  std::vector<ForceIsa> isas = vector_isas();
+  isas.insert(isas.begin(), ForceIsa::base);
+  const Pile s(false, 31);
+  const index_t n = s.n;
+  std::mt19937_64 gen(11);
+  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
+  std::vector<real> last(6 * static_cast<std::size_t>(n));
+  for (std::size_t k = 0; k < last.size(); ++k)
+    last[k] = static_cast<real>(k < 3 * static_cast<std::size_t>(n) ? force(gen) : torque(gen));
+  struct Case {
+    int threads;
+    std::vector<index_t> linked_for, run_with;
+  };
+  const std::vector<Case> cases = {{2, {0, 320, n}, {0, 320, n}},
+                                   {3, {0, 192, 448, n}, {0, 192, 448, n}},
+                                   {3, {0, 192, 448, n}, {0, 384, 512, n}},
+                                   {1, {0, 320, n}, {0, n}}};
+  for (const ForceIsa isa : isas) {
+    real m = 0;
+    const auto plain = one_step(s, last, isa, 1, true, real(1), &m);
+    for (const auto& c : cases) {
+      index_t crossing = -1;
+      const auto b = one_step(s, last, isa, c.threads, true, real(1), &m, c.run_with.data(), nullptr,
+                              nullptr, &crossing, &c.linked_for);
+      std::size_t differ = 0;
+      for (std::size_t k = 0; k < plain.size(); ++k) differ += plain[k] != b[k];
+      const std::string what = std::string(force_isa_name(isa)) + ", " + std::to_string(c.threads) +
+                               " threads, split at " + std::to_string(c.run_with[1]);
+      std::cout << "[forces] crossing pairs, " << what << ": " << crossing << " of " << s.np
+                << " pairs cross, " << differ << " of " << plain.size()
+                << " values differ from one thread without copies (tolerance 0)\n";
+      EXPECT_EQ(differ, 0u) << what;
+      EXPECT_GT(crossing, 20) << what;
     }
   }
   set_force_isa(before);

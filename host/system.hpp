@@ -124,6 +124,9 @@ class System {
   // A new step from now on (the pour's fast falls need a smaller one than the taps); the clock is
   // rebased so time() stays continuous.
   void set_time_step(double dt);
+  // Below this many grains the host loops run on the calling thread alone (EngineConfig); a huge
+  // value keeps an engine on the one thread that steps it, as for engines stepped side by side.
+  void set_parallel_min_grains(int grains) { cfg_.parallel_min_grains = grains; }
   const TimeStep& time_step() const { return ts_; }
   const Features& features() const { return feat_; }
   const EngineConfig& config() const { return cfg_; }

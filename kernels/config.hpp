@@ -26,8 +26,15 @@ using accum = TAPDEM_ACCUM_TYPE;
 using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots fits easily)
 
 // Host threads pay a barrier per loop; below a few thousand grains one thread is faster, so the
-// engine switches host parallelism off for small systems (results do not depend on it).
+// engine switches host parallelism off for small systems (results do not depend on it). One per
+// thread: engines stepped side by side on their own threads (`tapdem bench --independent`) each
+// set it for their own calls. Offload builds keep one (GCC refuses a thread-local in a target
+// region's clauses), and their bench refuses --independent.
+#if TAPDEM_OFFLOAD
 inline bool g_host_parallel = true;
+#else
+inline thread_local bool g_host_parallel = true;
+#endif
 
 // For the contact law's helpers, which every force loop must inline to vectorise: GCC's budget
 // otherwise drops them once a kernel holds more than one loop over the law.

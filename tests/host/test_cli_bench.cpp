@@ -225,6 +225,8 @@ TEST(CliBench, BadOptionsExitTwoNamingOptionValueAndRule) {
       {"--amplitude=-0.001", "--amplitude = -0.001: must be > 0"},
       {"--amplitude 1", "--amplitude = 1: must be <= container.height"},
       {"--grains 100000", "--grains = 100000: the scene does not hold that many grains"},
+      {"--independent", "--independent with --piles = 1: needs --piles >= 2"},
+      {"--independent --piles 2 --tap", "--independent with --tap: only the settled steps are timed"},
   };
   for (const Case& c : cases) {
     const Outcome o = bench(dir, "'" + kCi + "' " + c.args + cache_opt(dir));
@@ -232,6 +234,22 @@ TEST(CliBench, BadOptionsExitTwoNamingOptionValueAndRule) {
     EXPECT_NE(o.err.find(c.expect), std::string::npos) << c.args << " gave: " << o.err;
     EXPECT_TRUE(o.out.empty()) << c.args;
   }
+}
+
+// Two copies of the pile stepped as engines of their own on two threads (--independent) do the
+// batched engine's work: the same grains, pairs and contacts, and copies that end bit for bit alike.
+TEST(CliBench, IndependentEnginesDoTheBatchedEnginesWork) {
+  TempDir dir("tapdem_bench");
+  const std::string common = "'" + kCi + "' --grains 300 --steps 100 --piles 2 --threads 2 --json" + cache_opt(dir);
+  const Json b = parse(bench(dir, common));
+  const Json i = parse(bench(dir, common + " --independent"));
+  EXPECT_TRUE(i["independent"].boolean());
+  EXPECT_TRUE(i["independent_engines_agree"].boolean());
+  EXPECT_EQ(i["n_particles"].number(), 600);
+  EXPECT_EQ(i["threads_used"].number(), 2);
+  EXPECT_GT(i["particle_steps_per_s"].number(), 0);
+  for (const char* k : {"n_particles", "steps", "pairs_per_grain", "contacts_per_grain", "rebuild_fraction"})
+    EXPECT_EQ(i[k].number(), b[k].number()) << k;
 }
 
 TEST(CliBench, PhiOfDumpsMatchesTheBenchOwnFigure) {

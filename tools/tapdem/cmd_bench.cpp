@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <memory>
 #include <sstream>
 #include <string>
@@ -47,7 +48,7 @@ struct Options {
   std::vector<std::string> set;
   std::int64_t grains = 0, steps = 1000, warmup = 10;
   int threads = 0, piles = 1;
-  bool tap = false, json = false, no_cache = false, zero_history = false;
+  bool tap = false, json = false, no_cache = false, zero_history = false, independent = false;
   double amplitude = 0;
   std::string cache, device = "auto", dump_prefix;
   std::vector<std::string> phi_of;
@@ -393,6 +394,11 @@ void check_options(const Options& o) {
   if (o.piles < 1 || o.piles > kMaxPiles)
     throw InputError("--piles = " + std::to_string(o.piles) + ": must be in [1, " + std::to_string(kMaxPiles) +
                      "] (copies of the pile in one batched engine)");
+  if (o.independent && o.piles < 2)
+    throw InputError("--independent with --piles = " + std::to_string(o.piles) +
+                     ": needs --piles >= 2 (the engines to step side by side)");
+  if (o.independent && o.tap)
+    throw InputError("--independent with --tap: only the settled steps are timed that way; drop one of the two");
   if (o.warmup < 0) throw InputError("--warmup = " + std::to_string(o.warmup) + ": must be >= 0 (untimed steps)");
   if (o.threads < 0) throw InputError("--threads = " + std::to_string(o.threads) + ": must be >= 0 (0: all cores)");
   if (o.device != "auto" && o.device != "host")
@@ -497,28 +503,76 @@ int bench(const Options& o) {
     sys = std::make_unique<System>(engine_config(scene), g);
     sys->set_time_step(dt);
   }
-  if (o.piles > 1) {
+  // --independent: the copies as engines of their own, each stepped on one host thread of its own
+  // with nothing shared, instead of one batched engine (docs/performance.md, batched ensembles).
+  std::vector<std::unique_ptr<System>> engines;
+  if (o.independent) {
+    if (TAPDEM_OFFLOAD)
+      throw InputError("--independent: not in an offload build (its engines share one host-parallel switch, "
+                       "kernels/config.hpp); use a host build");
+    // Each made as the batched engine is (System::batch), so each builds its lists when it does.
+    for (int q = 0; q < o.piles; ++q) {
+      engines.push_back(System::batch({sys.get()}));
+      engines.back()->set_parallel_min_grains(std::numeric_limits<int>::max());
+    }
+    n = static_cast<std::int64_t>(o.piles) * sys->size();
+  } else if (o.piles > 1) {
     // A batched ensemble of copies of this pile: one engine, one launch per step for all of them.
     const std::vector<System*> same(static_cast<std::size_t>(o.piles), sys.get());
     sys = System::batch(same);
     n = sys->size();
   }
-  const double engine_bytes = static_cast<double>(sys->buffer_bytes());
-
-  sys->run(o.warmup);
+  double engine_bytes = static_cast<double>(sys->buffer_bytes());
   Segment steady;
-  {
+  std::vector<index_t> split;
+  double pairs_per_grain = 0;
+  std::int64_t contacts = -1;
+  bool engines_agree = true;
+  if (o.independent) {
+    engine_bytes = 0;
+    for (const auto& e : engines) engine_bytes += static_cast<double>(e->buffer_bytes());
+    const int count = o.piles;
+    const int workers = std::max(1, std::min(count, omp_get_max_threads()));
+    auto step_all = [&](std::int64_t steps) {
+#pragma omp parallel for num_threads(workers) schedule(static)
+      for (int q = 0; q < count; ++q) engines[static_cast<std::size_t>(q)]->run(steps);
+    };
+    step_all(o.warmup);
+    std::int64_t r0 = 0;
+    for (const auto& e : engines) r0 += e->stats().rebuilds;
+    const auto t0 = Clock::now();
+    step_all(o.steps);
+    steady.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+    steady.steps = o.steps;
+    for (const auto& e : engines) steady.rebuilds += e->stats().rebuilds;
+    steady.rebuilds = (steady.rebuilds - r0 + count / 2) / count;  // per engine, as the fraction's unit
+    std::int64_t pairs = 0;
+    contacts = 0;
+    for (const auto& e : engines) {
+      pairs += e->pair_count();
+      contacts = contacts >= 0 && e->contact_count() >= 0 ? contacts + e->contact_count() : -1;
+    }
+    pairs_per_grain = static_cast<double>(pairs) / static_cast<double>(n);
+    // Copies of one pile, stepped alike: they must end bit for bit alike, whichever thread ran them.
+    const analysis::Frame f0 = make_frame(*engines[0]);
+    for (std::size_t q = 1; q < engines.size(); ++q) {
+      const analysis::Frame fq = make_frame(*engines[q]);
+      engines_agree = engines_agree && fq.x == f0.x && fq.y == f0.y && fq.z == f0.z;
+    }
+    sys = std::move(engines[0]);
+  } else {
+    sys->run(o.warmup);
     const std::int64_t r0 = sys->stats().rebuilds, s0 = sys->stats().steps;
     const auto t0 = Clock::now();
     sys->run(o.steps);
     steady.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
     steady.steps = sys->stats().steps - s0;
     steady.rebuilds = sys->stats().rebuilds - r0;
+    split = sys->thread_split();  // after the steady steps
+    pairs_per_grain = static_cast<double>(sys->pair_count()) / static_cast<double>(n);
+    // Pairs in contact at the last timed step, per grain (half the mean coordination number).
+    contacts = sys->contact_count();
   }
-  const std::vector<index_t> split = sys->thread_split();  // after the steady steps
-  const double pairs_per_grain = static_cast<double>(sys->pair_count()) / static_cast<double>(n);
-  // Pairs in contact at the last timed step, per grain (half the mean coordination number).
-  const std::int64_t contacts = sys->contact_count();
   const double rss1 = rss_bytes();
 
   Segment tap;
@@ -549,7 +603,10 @@ int bench(const Options& o) {
   const double skin = sys->skin();
   const int threads = omp_get_max_threads();
   const bool device = sys->on_device();
-  const int threads_used = device ? 0 : (n >= EngineConfig{}.parallel_min_grains ? threads : 1);
+  const int threads_used = device                  ? 0
+                           : o.independent         ? std::max(1, std::min(o.piles, threads))
+                           : n >= EngineConfig{}.parallel_min_grains ? threads
+                                                                     : 1;
   const char* real_name = sizeof(real) == sizeof(double) ? "double" : "float";
   const double mem = engine_bytes / static_cast<double>(n);
   const double rss = (rss1 - rss0) / static_cast<double>(n);
@@ -565,6 +622,8 @@ int bench(const Options& o) {
     j += "\"scene\": " + json_string(scene.name);
     j += ", \"n_particles\": " + std::to_string(n);
     j += ", \"piles\": " + std::to_string(o.piles);
+    if (o.independent)
+      j += ", \"independent\": true, \"independent_engines_agree\": " + std::string(engines_agree ? "true" : "false");
     j += ", \"steps\": " + std::to_string(steady.steps);
     j += ", \"warmup_steps\": " + std::to_string(o.warmup);
     j += ", \"wall_s\": " + json_number(steady.wall_s);
@@ -660,6 +719,9 @@ tapdem::cli::Registration reg(
       sub.add_flag("--tap", o->tap, "then time one whole tap, from launch until settled");
       sub.add_option("--piles", o->piles, "time R copies of the pile batched in one engine (n_particles counts all)")
           ->capture_default_str();
+      sub.add_flag("--independent", o->independent,
+                   "with --piles R: step the R copies as engines of their own, one per host thread, instead of "
+                   "one batched engine (settled steps only)");
       o->amplitude_opt = sub.add_option("--amplitude", o->amplitude,
                                         "tap amplitude (m); default: the scene's first tap, or 0.002 m");
       sub.add_flag("--json", o->json, "print one JSON object instead of the table");

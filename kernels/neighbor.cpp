@@ -347,7 +347,7 @@ index_t link_cross_pairs(const PairView& pv, index_t n, const index_t* split, in
   auto visit = [&](bool write) {
     index_t done = 0;  // the owners below it have been looked at
     for (int t = 1; t < threads; ++t) {
-      const index_t lo = reach < 0 ? 0 : std::max<index_t>(done, split[t] - reach);
+      const index_t lo = reach < 0 ? 0 : split[t] - reach;
       const index_t hi = reach < 0 ? n : std::min<index_t>(n, split[t] + reach);
       for (index_t i = std::max(lo, done); i < hi; ++i) {
         const index_t ti = thread_of(i), end = i + 1 < n ? offset[i + 1] : np;

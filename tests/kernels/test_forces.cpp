@@ -299,20 +299,33 @@ std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, 
   return out;
 }
 
+// Every force instance this build and CPU have, the scalar one first.
+std::vector<ForceIsa> all_isas() {
+  std::vector<ForceIsa> isas = vector_isas();
+  isas.insert(isas.begin(), ForceIsa::base);
+  return isas;
+}
+
+// A last step's forces and torques of n grains at random (6 n values, the forces first), which the
+// kick of one_step reads.
+std::vector<real> random_last(index_t n, std::uint64_t seed) {
+  std::mt19937_64 gen(seed);
+  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
+  const std::size_t forces = 3 * static_cast<std::size_t>(n);
+  std::vector<real> last(2 * forces);
+  for (std::size_t k = 0; k < last.size(); ++k) last[k] = static_cast<real>(k < forces ? force(gen) : torque(gen));
+  return last;
+}
+
 // The step's first half taken inside the force kernel's region (FirstHalf: one parallel region a
 // step) against the separate sweep and force call, bit for bit, on one thread and on two, for every
 // instance; and with the displacement over the limit, the kernel stops after the first half.
 TEST(Forces, FusedFirstHalfGivesTheSeparateStepsBits) {
   const ForceIsa before = force_isa();
-  std::vector<ForceIsa> isas = vector_isas();
-  isas.insert(isas.begin(), ForceIsa::base);
+  const std::vector<ForceIsa> isas = all_isas();
   const Pile s(false, 23);
   const std::size_t n = static_cast<std::size_t>(s.n);
-  std::mt19937_64 gen(5);
-  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
-  std::vector<real> last(6 * n);
-  for (std::size_t k = 0; k < last.size(); ++k)
-    last[k] = static_cast<real>(k < 3 * n ? force(gen) : torque(gen));
+  const std::vector<real> last = random_last(s.n, 5);
   for (const ForceIsa isa : isas) {
     for (const int threads : {1, 2}) {
       const std::string what = std::string(force_isa_name(isa)) + ", " + std::to_string(threads) + " threads";
@@ -351,15 +364,10 @@ TEST(Forces, AnySplitOfTheThreadsGivesTheSameBits) {
   GTEST_SKIP() << "the offload build runs each pass as one device loop: it has no host threads to split";
 #endif
   const ForceIsa before = force_isa();
-  std::vector<ForceIsa> isas = vector_isas();
-  isas.insert(isas.begin(), ForceIsa::base);
+  const std::vector<ForceIsa> isas = all_isas();
   const Pile s(false, 29);
   const index_t n = s.n;
-  std::mt19937_64 gen(7);
-  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
-  std::vector<real> last(6 * static_cast<std::size_t>(n));
-  for (std::size_t k = 0; k < last.size(); ++k)
-    last[k] = static_cast<real>(k < 3 * static_cast<std::size_t>(n) ? force(gen) : torque(gen));
+  const std::vector<real> last = random_last(n, 7);
   const std::vector<std::vector<index_t>> splits = {
       {0, 64, 300, n}, {0, 0, n, n}, {0, n - 29, n - 28, n}, {0, 500, 100, n} /* not ascending */};
   for (const ForceIsa isa : isas) {
@@ -390,7 +398,6 @@ TEST(Forces, AnySplitOfTheThreadsGivesTheSameBits) {
   set_force_isa(before);
 }
 
-
 // The pairs whose grains two threads hold, read by the second grain from packed copies
 // (PairView::cross), give the bits of the plain list: for every instance, on two and three
 // threads, with the split the copies were linked for and with another one (each copy is still
@@ -400,15 +407,10 @@ TEST(Forces, CrossingPairsReadFromPackedCopiesGiveTheSameBits) {
   GTEST_SKIP() << "the offload build runs each pass as one device loop: it has no host threads to split";
 #endif
   const ForceIsa before = force_isa();
-  std::vector<ForceIsa> isas = vector_isas();
-  isas.insert(isas.begin(), ForceIsa::base);
+  const std::vector<ForceIsa> isas = all_isas();
   const Pile s(false, 31);
   const index_t n = s.n;
-  std::mt19937_64 gen(11);
-  std::uniform_real_distribution<double> force(-1e-3, 1e-3), torque(-1e-7, 1e-7);
-  std::vector<real> last(6 * static_cast<std::size_t>(n));
-  for (std::size_t k = 0; k < last.size(); ++k)
-    last[k] = static_cast<real>(k < 3 * static_cast<std::size_t>(n) ? force(gen) : torque(gen));
+  const std::vector<real> last = random_last(n, 11);
   struct Case {
     int threads;
     std::vector<index_t> linked_for, run_with;

@@ -506,6 +506,7 @@ int bench(const Options& o) {
   // --independent: the copies as engines of their own, each stepped on one host thread of its own
   // with nothing shared, instead of one batched engine (docs/performance.md, batched ensembles).
   std::vector<std::unique_ptr<System>> engines;
+  const int engine_threads = std::max(1, std::min(o.piles, omp_get_max_threads()));  // --independent
   if (o.independent) {
     if (TAPDEM_OFFLOAD)
       throw InputError("--independent: not in an offload build (its engines share one host-parallel switch, "
@@ -532,20 +533,19 @@ int bench(const Options& o) {
     engine_bytes = 0;
     for (const auto& e : engines) engine_bytes += static_cast<double>(e->buffer_bytes());
     const int count = o.piles;
-    const int workers = std::max(1, std::min(count, omp_get_max_threads()));
     auto step_all = [&](std::int64_t steps) {
-#pragma omp parallel for num_threads(workers) schedule(static)
+#pragma omp parallel for num_threads(engine_threads) schedule(static)
       for (int q = 0; q < count; ++q) engines[static_cast<std::size_t>(q)]->run(steps);
     };
     step_all(o.warmup);
-    std::int64_t r0 = 0;
-    for (const auto& e : engines) r0 += e->stats().rebuilds;
+    // The copies step alike (checked below), so the first one's steps and rebuilds are each one's.
+    const System& first = *engines[0];
+    const std::int64_t r0 = first.stats().rebuilds, s0 = first.stats().steps;
     const auto t0 = Clock::now();
     step_all(o.steps);
     steady.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
-    steady.steps = o.steps;
-    for (const auto& e : engines) steady.rebuilds += e->stats().rebuilds;
-    steady.rebuilds = (steady.rebuilds - r0 + count / 2) / count;  // per engine, as the fraction's unit
+    steady.steps = first.stats().steps - s0;
+    steady.rebuilds = first.stats().rebuilds - r0;
     std::int64_t pairs = 0;
     contacts = 0;
     for (const auto& e : engines) {
@@ -604,7 +604,7 @@ int bench(const Options& o) {
   const int threads = omp_get_max_threads();
   const bool device = sys->on_device();
   const int threads_used = device                  ? 0
-                           : o.independent         ? std::max(1, std::min(o.piles, threads))
+                           : o.independent         ? engine_threads
                            : n >= EngineConfig{}.parallel_min_grains ? threads
                                                                      : 1;
   const char* real_name = sizeof(real) == sizeof(double) ? "double" : "float";

@@ -633,17 +633,20 @@ std::string describe(const std::string& run_dir) {
     o << "  realizations: " << reals.size() << ", legs: " << legs.size()
       << ", taps that hit the settle time limit: " << unsettled << "\n";
   }
-  const std::int64_t last_tap = rows.empty() ? -1 : rows.back().tap;
+  // As open_for_resume: a batched run commits rows out of tap order, so what a resume drops is
+  // every frame or trace whose tap has no committed row, not those past the last row's tap.
+  std::set<std::int64_t> committed;
+  for (const auto& r : rows) committed.insert(r.tap);
   auto summarize = [&](const char* what, const std::vector<std::int64_t>& taps,
                        const std::string& error) {
     if (!error.empty()) {
       o << "  " << what << ": index unreadable (" << error << "); resuming the run sets it aside\n";
       return;
     }
-    const auto later = std::count_if(taps.begin(), taps.end(), [&](auto t) { return t > last_tap; });
+    const auto later = std::count_if(taps.begin(), taps.end(), [&](auto t) { return committed.count(t) == 0; });
     o << "  " << what << ": " << taps.size();
     if (!taps.empty()) o << " (taps " << taps.front() << " .. " << taps.back() << ")";
-    if (later > 0) o << ", " << later << " after the last completed tap (dropped on resume)";
+    if (later > 0) o << ", " << later << " of taps without a completed row (dropped on resume)";
     o << "\n";
   };
   summarize("frames", frames, frames_error);

@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <exception>
 #include <functional>
 #include <limits>
 #include <cmath>
@@ -83,7 +84,7 @@ class Progress {
 
 }  // namespace
 
-std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, SettleResult* result) {
+std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, SettleResult* result, bool one_thread) {
   InsertionRegion reg;
   reg.container_radius = pour_radius(scene) + 0.5 * max_diameter(scene);
   reg.z_low = scene.pour_z_min;
@@ -91,6 +92,7 @@ std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, Settle
   const auto d = draw_diameters(scene, seed);
   GrainSet g = random_insertion(d, reg, scene.container_height, seed ^ 0x5EEDull);
   auto sys = std::make_unique<System>(engine_config(scene), g);
+  if (one_thread) sys->set_parallel_min_grains(std::numeric_limits<int>::max());
   const SettleResult s = settle_pile(*sys, scene, scene.pour_settle, false, 0, {});
   if (result) *result = s;
   // Grains fall faster in the pour than anything a tap produces; with an automatic step the taps
@@ -371,10 +373,27 @@ class Runner {
   double last_phi_ = NAN;
 };
 
-// Realizations in groups of opt.batch, each group stepped as one batched engine. Every pile keeps
-// its own protocol position, settling state and analyzers, and runs exactly the steps it would run
-// alone (System guarantees the trajectory; this class mirrors settle_pile per pile). Checkpoints
-// hold each pile's state at its own last tap boundary, so a resume repeats no tap and loses none.
+// --engines: how many engines a batch is dealt out to, each stepped by one host thread.
+void check_engines_option(const RunOptions& o) {
+  if (o.engines == 0) return;
+  const std::string v = "--engines = " + std::to_string(o.engines);
+  if (o.engines < 0) throw InputError(v + ": must be >= 0 (0: one engine per host thread where they divide the batch)");
+  if (o.batch <= 1)
+    throw InputError(v + " with --batch = " + std::to_string(o.batch) +
+                     ": engines share out a batch; give --batch B >= 2, or drop --engines");
+  if (o.engines > o.batch)
+    throw InputError(v + " with --batch = " + std::to_string(o.batch) + ": must be at most the batch (each engine holds a pile or more)");
+  if (TAPDEM_OFFLOAD && o.engines > 1)
+    throw InputError(v + ": not in an offload build, where one batched engine fills the device (engines stepped side by side "
+                     "share its host-parallel switch, kernels/config.hpp); use --engines 1 or a host build");
+}
+
+// Realizations in groups of opt.batch, each group stepped as one batched engine, or dealt out to
+// several engines that host threads step side by side (opt.engines). Every pile keeps its own
+// protocol position, settling state and analyzers, and runs exactly the steps it would run alone
+// (System guarantees the trajectory; this class mirrors settle_pile per pile), so how the piles are
+// dealt out changes no number. Checkpoints hold each pile's state at its own last tap boundary, so
+// a resume repeats no tap and loses none.
 class BatchRunner {
  public:
   BatchRunner(Scene scene, RunOptions opt, std::string dir)
@@ -386,6 +405,7 @@ class BatchRunner {
     if (opt_.realization >= 0)
       throw InputError("--batch = " + std::to_string(opt_.batch) + " with --realization = " +
                        std::to_string(opt_.realization) + ": a batch runs several realizations; drop one of the two");
+    check_engines_option(opt_);
     pours_needed_ = pours_needed(scene_, schedule_);
   }
 
@@ -419,6 +439,9 @@ class BatchRunner {
       p.r = static_cast<int>(pr[q]);
       p.index = pi[q];
       p.pours = static_cast<int>(pp[q]);
+      // A pile that had run its whole schedule waits for the group's others; it must not be
+      // launched again (it was, before 2026-12-24: a kill then gave rows past the schedule).
+      p.finished = p.index >= static_cast<std::int64_t>(schedule_.size());
       p.analyzers = make_analyzers(scene_);
       System::Snapshot snap;
       const std::string pre = "p" + std::to_string(q) + ".";
@@ -447,7 +470,7 @@ class BatchRunner {
       if (!resumed_) start_group(group_first_, std::min(last, group_first_ + opt_.batch - 1));
       resumed_ = false;
       run_group();
-      sys_.reset();
+      eng_.clear();
     }
     progress_.done();
     return kExitOk;
@@ -469,11 +492,18 @@ class BatchRunner {
     return static_cast<std::int64_t>(schedule_.size()) * scene_.realizations;
   }
 
+  std::uint64_t pour_seed(const Pile& p) const {
+    return derive_seed(scene_.seed, static_cast<std::uint64_t>(p.r), static_cast<std::uint64_t>(p.pours));
+  }
+
   std::unique_ptr<System> pour(Pile& p) {
-    const std::uint64_t seed = derive_seed(scene_.seed, static_cast<std::uint64_t>(p.r),
-                                           static_cast<std::uint64_t>(p.pours));
     SettleResult s;
-    auto sys = pour_pile(scene_, seed, &s);
+    auto sys = pour_pile(scene_, pour_seed(p), &s);
+    return poured(p, std::move(sys), s);
+  }
+
+  // The bookkeeping of a pour, on the calling thread.
+  std::unique_ptr<System> poured(Pile& p, std::unique_ptr<System> sys, const SettleResult& s) {
     particle_steps_ += s.steps * sys->size();
     ++p.pours;
     p.settled.reset();
@@ -486,23 +516,77 @@ class BatchRunner {
 
   void start_group(int first, int last) {
     piles_.clear();
-    std::vector<std::unique_ptr<System>> solos;
     for (int r = first; r <= last; ++r) {
       Pile p;
       p.r = r;
       p.analyzers = make_analyzers(scene_);
-      solos.push_back(pour(p));
       piles_.push_back(std::move(p));
+    }
+    const int n = static_cast<int>(piles_.size());
+    std::vector<std::unique_ptr<System>> solos(static_cast<std::size_t>(n));
+    std::vector<SettleResult> res(solos.size());
+    const int engines = engines_for(n);
+    if (engines > 1) {
+      // The pours side by side as well, each on one thread (a pour's numbers do not depend on how
+      // many threads run it).
+      std::vector<std::exception_ptr> failed(solos.size());
+#pragma omp parallel for num_threads(engines) schedule(dynamic, 1)
+      for (int q = 0; q < n; ++q) {
+        const auto u = static_cast<std::size_t>(q);
+        try {
+          solos[u] = pour_pile(scene_, pour_seed(piles_[u]), &res[u], true);
+        } catch (...) {  // an exception may not leave the region
+          failed[u] = std::current_exception();
+        }
+      }
+      for (const auto& f : failed)
+        if (f) std::rethrow_exception(f);
+    } else {
+      for (int q = 0; q < n; ++q) {
+        const auto u = static_cast<std::size_t>(q);
+        solos[u] = pour_pile(scene_, pour_seed(piles_[u]), &res[u]);
+      }
+    }
+    for (int q = 0; q < n; ++q) {
+      const auto u = static_cast<std::size_t>(q);
+      solos[u] = poured(piles_[u], std::move(solos[u]), res[u]);
     }
     form_batch(solos);
     checkpoint();
   }
 
+  // The engines a group of n piles is dealt out to (opt.engines; 0: one per host thread where the
+  // threads divide the group, else one engine on all of them).
+  int engines_for(int n) const {
+    if (TAPDEM_OFFLOAD) return 1;
+    const int threads = omp_get_max_threads();
+    int e = opt_.engines;
+    if (e == 0) e = threads > 1 && n % threads == 0 ? threads : 1;
+    return std::max(1, std::min(e, n));
+  }
+
+  // The group's piles as engines: contiguous runs of piles, as even as they go.
   void form_batch(std::vector<std::unique_ptr<System>>& solos) {
-    std::vector<System*> raw;
-    for (auto& s : solos) raw.push_back(s.get());
-    sys_ = System::batch(raw);
-    const double dt = sys_->dt();
+    const int n = static_cast<int>(solos.size());
+    const int engines = engines_for(n);
+    eng_.clear();
+    eng_of_.assign(solos.size(), 0);
+    loc_of_.assign(solos.size(), 0);
+    for (int e = 0, q0 = 0; e < engines; ++e) {
+      const int q1 = q0 + n / engines + (e < n % engines ? 1 : 0);
+      std::vector<System*> raw;
+      for (int q = q0; q < q1; ++q) {
+        raw.push_back(solos[static_cast<std::size_t>(q)].get());
+        eng_of_[static_cast<std::size_t>(q)] = e;
+        loc_of_[static_cast<std::size_t>(q)] = q - q0;
+      }
+      eng_.push_back(System::batch(raw));
+      // One engine a thread: its own loops stay on the thread that steps it.
+      eng_.back()->set_parallel_min_grains(engines > 1 ? std::numeric_limits<int>::max()
+                                                       : engine_config(scene_).parallel_min_grains);
+      q0 = q1;
+    }
+    const double dt = eng_[0]->dt();
     check_steps_ = std::max<std::int64_t>(1, std::llround(scene_.settle.check_interval / dt));
     interval_ = 0;
     for (const auto& a : piles_[0].analyzers)
@@ -511,16 +595,20 @@ class BatchRunner {
     threshold_ = settle_threshold_total(scene_, scene_.settle);
   }
 
+  // Pile q's engine and its index there.
+  System& sys(int q) const { return *eng_[static_cast<std::size_t>(eng_of_[static_cast<std::size_t>(q)])]; }
+  int loc(int q) const { return loc_of_[static_cast<std::size_t>(q)]; }
+
   TapContext context(int q) const {
     const Pile& p = piles_[static_cast<std::size_t>(q)];
     const TapSpec& spec = schedule_[static_cast<std::size_t>(p.index)];
     const std::int64_t tap = static_cast<std::int64_t>(p.r) * static_cast<std::int64_t>(schedule_.size()) + p.index;
-    return TapContext{scene_, spec, tap, p.index, p.r, q};
+    return TapContext{scene_, spec, tap, p.index, p.r, loc(q)};
   }
 
   void sample(int q) {
     for (const auto& a : piles_[static_cast<std::size_t>(q)].analyzers)
-      if (a->sample_interval() > 0) a->sample(sys_->tap_time(q), *sys_);
+      if (a->sample_interval() > 0) a->sample(sys(q).tap_time(loc(q)), sys(q));
   }
 
   // A pile between taps: a fresh pour if its next leg needs one, then the next tap's launch.
@@ -529,17 +617,17 @@ class BatchRunner {
     if (p.pours < pours_needed_[static_cast<std::size_t>(p.index)]) {
       std::vector<std::unique_ptr<System>> solos;
       for (int k = 0; k < static_cast<int>(piles_.size()); ++k)
-        solos.push_back(k == q ? pour(p) : sys_->extract(k));
+        solos.push_back(k == q ? pour(p) : sys(k).extract(loc(k)));
       form_batch(solos);
       checkpoint();
     }
     const TapContext ctx = context(q);
     if (!p.analyzers.empty()) {
-      if (!p.settled) p.settled = make_frame(*sys_, q);
-      for (const auto& a : p.analyzers) a->before_tap(ctx, *p.settled, *sys_);
+      if (!p.settled) p.settled = make_frame(sys(q), loc(q));
+      for (const auto& a : p.analyzers) a->before_tap(ctx, *p.settled, sys(q));
       p.settled.reset();
     }
-    sys_->start_tap(q, ctx.spec.amplitude, scene_.omega);
+    sys(q).start_tap(loc(q), ctx.spec.amplitude, scene_.omega);
     p.in_tap = true;
     p.below = 0;
     p.s = SettleResult{};
@@ -551,38 +639,38 @@ class BatchRunner {
     Pile& p = piles_[static_cast<std::size_t>(q)];
     if (sample_steps_ > 0 && n % sample_steps_ == 0) sample(q);
     if (n % check_steps_ != 0) return false;
-    if (sys_->tap_finished(q)) {
-      sys_->kinetic_energy(q, p.s.ke_trans, p.s.ke_rot);
+    if (sys(q).tap_finished(loc(q))) {
+      sys(q).kinetic_energy(loc(q), p.s.ke_trans, p.s.ke_rot);
       p.below = p.s.ke_trans <= threshold_ ? p.below + 1 : 0;
       if (p.below >= scene_.settle.consecutive) {
         p.s.settled = true;
         return true;
       }
     }
-    return sys_->tap_time(q) >= scene_.settle.max_time;
+    return sys(q).tap_time(loc(q)) >= scene_.settle.max_time;
   }
 
   void finish_tap(int q) {
     Pile& p = piles_[static_cast<std::size_t>(q)];
     p.in_tap = false;
-    p.s.time = sys_->tap_time(q);
-    p.s.steps = sys_->motion(q).steps;
-    particle_steps_ += p.s.steps * sys_->pile_size();
+    p.s.time = sys(q).tap_time(loc(q));
+    p.s.steps = sys(q).motion(loc(q)).steps;
+    particle_steps_ += p.s.steps * sys(q).pile_size();
     const TapContext ctx = context(q);
     if (!p.s.settled) progress_.note(unsettled_warning(ctx.tap, ctx.spec, scene_, p.s));
     TapRecord rec = tap_record(p.r, ctx.spec, ctx.tap, p.s);
     const bool last = p.index + 1 == static_cast<std::int64_t>(schedule_.size());
     const bool keep_frame = (scene_.frames_every > 0 && p.index % scene_.frames_every == 0) || (last && scene_.frames_last);
     if (!p.analyzers.empty() || keep_frame) {
-      p.settled = make_frame(*sys_, q);
+      p.settled = make_frame(sys(q), loc(q));
       for (const auto& a : p.analyzers) a->after_tap(ctx, *p.settled, rec, *results_);
-      if (keep_frame) results_->write_frame(ctx.tap, frame_data(scene_, *p.settled, sys_->time()));
+      if (keep_frame) results_->write_frame(ctx.tap, frame_data(scene_, *p.settled, sys(q).time(loc(q))));
     }
     results_->append_tap(rec);
     ++done_rows_;
     ++p.index;
     p.finished = last;
-    p.boundary = sys_->extract(q)->snapshot();
+    p.boundary = sys(q).extract(loc(q))->snapshot();
     const bool due = scene_.checkpoint_every > 0 && (p.index % scene_.checkpoint_every == 0 || last);
     if (due) checkpoint();
     const double wall = std::chrono::duration<double>(Clock::now() - t0_).count();
@@ -606,14 +694,32 @@ class BatchRunner {
       std::int64_t k = std::numeric_limits<std::int64_t>::max();
       for (int q = 0; q < n; ++q) {
         if (!piles_[static_cast<std::size_t>(q)].in_tap) continue;
-        const std::int64_t m = sys_->motion(q).steps;
+        const std::int64_t m = sys(q).motion(loc(q)).steps;
         k = std::min(k, check_steps_ - m % check_steps_);
         if (sample_steps_ > 0) k = std::min(k, sample_steps_ - m % sample_steps_);
       }
-      sys_->run(k);
+      step_engines(k);
       for (int q = 0; q < n; ++q)
-        if (piles_[static_cast<std::size_t>(q)].in_tap && settled_now(q, sys_->motion(q).steps)) finish_tap(q);
+        if (piles_[static_cast<std::size_t>(q)].in_tap && settled_now(q, sys(q).motion(loc(q)).steps)) finish_tap(q);
     }
+  }
+
+  // k steps of every engine; several engines step side by side, one host thread each, and meet
+  // only here (at every check or sample of a pile, a thousand steps or so apart).
+  void step_engines(std::int64_t k) {
+    const int engines = static_cast<int>(eng_.size());
+    if (engines == 1) return eng_[0]->run(k);
+    std::vector<std::exception_ptr> failed(eng_.size());
+#pragma omp parallel for num_threads(engines) schedule(static)
+    for (int e = 0; e < engines; ++e) {
+      try {
+        eng_[static_cast<std::size_t>(e)]->run(k);
+      } catch (...) {  // an exception may not leave the region
+        failed[static_cast<std::size_t>(e)] = std::current_exception();
+      }
+    }
+    for (const auto& f : failed)
+      if (f) std::rethrow_exception(f);
   }
 
   void checkpoint() {
@@ -643,7 +749,8 @@ class BatchRunner {
   std::vector<TapSpec> schedule_;
   std::vector<int> pours_needed_;
   Progress progress_;
-  std::unique_ptr<System> sys_;
+  std::vector<std::unique_ptr<System>> eng_;  // the group's engines, piles dealt out in runs
+  std::vector<int> eng_of_, loc_of_;          // pile q's engine and its index there
   std::vector<Pile> piles_;
   std::optional<ResultsFile> results_;
   int group_first_ = 0;
@@ -689,6 +796,7 @@ void apply_threads(int threads) {
 
 int run_scene(const Scene& scene, const RunOptions& opt) {
   apply_threads(opt.threads);
+  check_engines_option(opt);
   if (opt.batch > 1) {
     BatchRunner runner(scene, opt, opt.out_dir);  // validates options before anything is written
     prepare_run_dir(opt.out_dir, opt.overwrite);
@@ -720,6 +828,7 @@ int resume_run(const std::string& dir, const RunOptions& opt) {
   o.out_dir = dir;
   o.realization = realization.empty() ? -1 : std::stoi(realization);
   o.batch = batch.empty() ? 1 : std::stoi(batch);
+  check_engines_option(o);
   if (o.batch > 1) {
     BatchRunner runner(scene, o, dir);
     runner.resume_from_checkpoint();

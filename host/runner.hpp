@@ -19,6 +19,7 @@ struct RunOptions {
   bool overwrite = false;
   int progress = -1;      // -1: a live line on a terminal, log lines otherwise; 0: quiet
   int batch = 1;          // realizations stepped together in one batched engine (1: one at a time)
+  int engines = 0;        // engines a batch is dealt out to, one host thread each (0: automatic)
 };
 
 // Settling of a pile: translational kinetic energy (rotation about contact normals is undamped in
@@ -35,7 +36,9 @@ class System;
 
 // A realization's initial pile: grains inserted at random (seeded) in the pour region, fallen and
 // settled by the scene's pour criterion.
-std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, SettleResult* result);
+// `one_thread`: the engine's loops stay on the calling thread (pours side by side).
+std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, SettleResult* result,
+                                  bool one_thread = false);
 
 // Runs until static (see SettleResult); during a tap, `sample(t)` is called every `sample_interval`
 // seconds of simulated time from the tap's start.

@@ -377,6 +377,8 @@ std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
   b->fprm_.dt = static_cast<real>(b->dt_);
   b->iprm_.dt = static_cast<real>(b->dt_);
   b->t0_ = s0.time();
+  b->pile_t0_.clear();
+  for (const System* s : solos) b->pile_t0_.push_back(s->time());
   b->n_labels_ = labels;
   b->label_partial_.assign(
       static_cast<std::size_t>(reduce_partials(b->n_, b->piles_)) * b->n_labels_ * kNumEnergyFields, 0);
@@ -412,7 +414,7 @@ std::unique_ptr<System> System::extract(int pile) {
   s->cfg_ = cfg_;
   s->sync_to_host();
   s->ts_ = ts_;
-  s->t0_ = time();
+  s->t0_ = time(pile);
   s->step_in_epoch_ = 0;
   s->dt_ = dt_;
   s->fprm_.dt = static_cast<real>(dt_);
@@ -755,6 +757,7 @@ void System::update_container() {
 void System::set_time_step(double dt) {
   if (!(std::isfinite(dt) && dt > 0))
     throw InputError("engine.dt = " + format_value(dt) + ": must be > 0 (s)");
+  for (std::size_t q = 0; q < pile_t0_.size(); ++q) pile_t0_[q] = time(static_cast<int>(q));
   t0_ = time();
   step_in_epoch_ = 0;
   dt_ = dt;
@@ -1114,6 +1117,7 @@ void System::restore(const Snapshot& s) {
     power_wall_ = need("power_wall", power_wall_.size());
   }
   t0_ = clock[0];
+  pile_t0_.clear();  // a snapshot holds one clock
   dt_ = clock[1];  // the run may have switched steps after its pour
   fprm_.dt = static_cast<real>(dt_);
   iprm_.dt = static_cast<real>(dt_);

@@ -120,6 +120,11 @@ class System {
   index_t pile_size() const { return n_ / piles_; }
 
   double time() const { return t0_ + static_cast<double>(step_in_epoch_) * dt_; }
+  // Pile `pile`'s own clock: a batch's piles were poured apart, so each keeps the time it came with.
+  double time(int pile) const {
+    return (pile_t0_.empty() ? t0_ : pile_t0_[static_cast<std::size_t>(pile)]) +
+           static_cast<double>(step_in_epoch_) * dt_;
+  }
   double dt() const { return dt_; }
   // A new step from now on (the pour's fast falls need a smaller one than the taps); the clock is
   // rebased so time() stays continuous.
@@ -234,6 +239,7 @@ class System {
   IntegrateParams iprm_;
   TimeStep ts_;
   double dt_ = 0, t0_ = 0;
+  std::vector<double> pile_t0_;  // each pile's t0_ in a batch (empty: all t0_)
   std::int64_t step_in_epoch_ = 0;
   index_t n_ = 0, stride_[2] = {0, 0};
   real skin_ = 0, cutoff_ = 0, r_max_ = 0, r_min_ = 0;

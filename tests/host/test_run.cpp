@@ -84,6 +84,9 @@ void expect_same_taps(const std::string& a, const std::string& b, bool any_order
     const auto fa = tapdem::ResultsFile::read_frame(a, t), fb = tapdem::ResultsFile::read_frame(b, t);
     EXPECT_EQ(fa.x, fb.x) << "frame " << t;
     EXPECT_EQ(fa.z, fb.z) << "frame " << t;
+    // A batch's piles keep their own clocks; rebased at every batch and extraction, they differ
+    // from a run alone's by round-off (1e-9 s: a million steps of 1e-6 s summed in any order).
+    EXPECT_NEAR(fa.time, fb.time, 1e-9) << "frame " << t;
   }
 }
 
@@ -131,6 +134,23 @@ TEST(Run, ExistingOrUnwritableDirectoryIsRefusedAndNothingIsWritten) {
   EXPECT_EQ(badk.rc, 2) << badk.out;
   EXPECT_FALSE(fs::exists(dir + "/new2"));
   fs::remove_all(dir);
+}
+
+TEST(Run, BadEnginesOptionExitsTwoNamingTheRuleAndWritesNothing) {
+  const std::string dir = tmpdir("engines-bad");
+  const struct {
+    std::string args, says;
+  } cases[] = {
+      {"--batch 4 --engines -1", "--engines = -1: must be >= 0"},
+      {"--engines 2", "--engines = 2 with --batch = 1: engines share out a batch"},
+      {"--batch 2 --engines 3", "--engines = 3 with --batch = 2: must be at most the batch"},
+  };
+  for (const auto& c : cases) {
+    const Out o = sh(kBin + " run " + kScene + " --set run.realizations=4 --out " + dir + " " + c.args);
+    EXPECT_EQ(o.rc, 2) << c.args << ": " << o.out;
+    EXPECT_NE(o.out.find(c.says), std::string::npos) << c.args << ": " << o.out;
+    EXPECT_FALSE(fs::exists(dir)) << c.args;
+  }
 }
 
 TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
@@ -194,11 +214,15 @@ TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
   fs::remove_all(cut);
 }
 
-TEST(Run, BatchedRealizationsEqualOneAtATimeAndSurviveKills) {
-  const std::string ref = tmpdir("batch-ref"), cut = tmpdir("batch-cut");
-  const std::vector<std::string> common = {"--set", "run.realizations=3", "--set", "output.checkpoint_every=1",
-                                           "--quiet", "--threads", "1"};
-  std::vector<std::string> args = {"run", kScene, "--out", ref};
+// R realizations one at a time, then as a batch (`batch_args`) killed at random moments and
+// resumed, the k-th resume with resume_args[k % size]: rows and frames must be the same.
+void batched_run_equals_one_at_a_time(const std::string& name, int realizations,
+                                      const std::vector<std::string>& batch_args,
+                                      const std::vector<std::vector<std::string>>& resume_args) {
+  const std::string ref = tmpdir(name + "-ref"), cut = tmpdir(name + "-cut");
+  const std::vector<std::string> common = {"--set", "run.realizations=" + std::to_string(realizations),
+                                           "--set", "output.checkpoint_every=1", "--quiet"};
+  std::vector<std::string> args = {"run", kScene, "--out", ref, "--threads", "1"};
   args.insert(args.end(), common.begin(), common.end());
   const auto t0 = std::chrono::steady_clock::now();
   {
@@ -210,34 +234,75 @@ TEST(Run, BatchedRealizationsEqualOneAtATimeAndSurviveKills) {
   const double full_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   const auto n_taps = tapdem::ResultsFile::completed_taps(ref + "/results.h5");
-  ASSERT_EQ(n_taps, 12);
-  // Three realizations in one batched engine, killed at random moments and resumed.
-  args = {"run", kScene, "--out", cut, "--batch", "3"};
+  ASSERT_EQ(n_taps, 4 * realizations);
+  args = {"run", kScene, "--out", cut};
+  args.insert(args.end(), batch_args.begin(), batch_args.end());
   args.insert(args.end(), common.begin(), common.end());
   std::mt19937 gen(77);
   std::uniform_int_distribution<int> delay(std::max(50, int(0.1 * full_ms)), std::max(100, int(0.35 * full_ms)));
   auto resumable = [&]() {
     return fs::exists(cut + "/results.h5") && !tapdem::list_checkpoints(cut).empty();
   };
-  int kills = 0;
+  int kills = 0, resumes = 0;
+  auto resume = [&](int ms) {
+    std::vector<std::string> r = {"resume", cut, "--quiet"};
+    const auto& extra = resume_args[static_cast<std::size_t>(resumes++) % resume_args.size()];
+    r.insert(r.end(), extra.begin(), extra.end());
+    return run_and_kill(r, ms);
+  };
   for (int round = 0; kills < 4 && round < 40; ++round) {
     if (!resumable()) fs::remove_all(cut);
-    const bool killed = resumable() ? run_and_kill({"resume", cut, "--quiet", "--threads", "1"}, delay(gen))
-                                    : run_and_kill(args, delay(gen));
+    const bool killed = resumable() ? resume(delay(gen)) : run_and_kill(args, delay(gen));
     if (!killed) break;
     ++kills;
   }
   if (resumable()) {
-    ASSERT_FALSE(run_and_kill({"resume", cut, "--quiet", "--threads", "1"}, 3600000));
+    ASSERT_FALSE(resume(3600000));
   } else {
     fs::remove_all(cut);
     ASSERT_FALSE(run_and_kill(args, 3600000));
   }
-  std::cout << "[run] batched run (3 realizations) SIGKILLed " << kills
-            << " times and resumed; rows and frames compared with one-at-a-time realizations (tolerance 0)\n";
+  std::cout << "[run] batched run (" << realizations << " realizations) SIGKILLed " << kills << " times and resumed "
+            << resumes << " times; rows and frames compared with one-at-a-time realizations (tolerance 0)\n";
   expect_same_taps(ref + "/results.h5", cut + "/results.h5", true);
   fs::remove_all(ref);
   fs::remove_all(cut);
+}
+
+TEST(Run, BatchedRealizationsEqualOneAtATimeAndSurviveKills) {
+  // Three realizations in one batched engine on one thread.
+  batched_run_equals_one_at_a_time("batch", 3, {"--batch", "3", "--threads", "1"}, {{"--threads", "1"}});
+}
+
+TEST(Run, ResumingAFinishedBatchAddsNothing) {
+  // Every pile's schedule is done: a resume must launch none of them again (before 2026-12-24 a
+  // resumed batch relaunched its finished piles past the end of their schedules).
+  const std::string dir = tmpdir("batch-done");
+  const std::string run = kBin + " run " + kScene + " --out " + dir +
+                          " --set run.realizations=2 --batch 2 --quiet --threads 2";
+  const Out o = sh(run);
+  ASSERT_EQ(o.rc, 0) << o.out;
+  const auto rows = tapdem::ResultsFile::read_taps(dir + "/results.h5");
+  ASSERT_EQ(rows.size(), 8u);
+  // Every frame has its row, in whatever order the piles committed them.
+  const Out info = sh(kBin + " info " + dir);
+  EXPECT_EQ(info.out.find("dropped on resume"), std::string::npos) << info.out;
+  for (const char* engines : {"1", "2"}) {
+    const Out r = sh(kBin + " resume " + dir + " --quiet --threads 2 --engines " + engines);
+    ASSERT_EQ(r.rc, 0) << r.out;
+    EXPECT_EQ(tapdem::ResultsFile::read_taps(dir + "/results.h5").size(), 8u) << "--engines " << engines;
+  }
+  fs::remove_all(dir);
+}
+
+TEST(Run, BatchDealtOutToEnginesEqualsOneAtATimeWhateverTheEnginesOnResume) {
+  // Four realizations dealt out to two engines stepped side by side (the default on two threads),
+  // resumed in turn as four engines, one batched engine on both threads, and two engines again:
+  // how a batch is dealt out changes no number, nor does changing it between kills.
+  batched_run_equals_one_at_a_time("engines", 4, {"--batch", "4", "--threads", "2"},
+                                   {{"--threads", "2", "--engines", "4"},
+                                    {"--threads", "2", "--engines", "1"},
+                                    {"--threads", "2"}});
 }
 
 }  // namespace

@@ -26,6 +26,9 @@ cli::Registration run_cmd(
       sub.add_option("--realization", a->o.realization, "run only realization K (0-based)");
       sub.add_option("--batch", a->o.batch,
                      "step B realizations together in one batched engine (same results as one at a time)");
+      sub.add_option("--engines", a->o.engines,
+                     "deal a batch out to E engines, each stepped by one host thread (0: one per thread "
+                     "where the threads divide the batch; 1: one engine on all threads; same results)");
       sub.add_option("--set", a->set, "override a scene key, KEY=VALUE (repeatable)");
       sub.add_flag("--overwrite", a->o.overwrite, "replace an existing run directory");
       sub.add_flag("--quiet", a->quiet, "no progress output");
@@ -50,6 +53,7 @@ cli::Registration resume_cmd(
       auto a = std::make_shared<Args>();
       sub.add_option("RUNDIR", a->dir, "run directory")->required();
       sub.add_option("--threads", a->o.threads, "OpenMP threads (0: all cores)");
+      sub.add_option("--engines", a->o.engines, "a batched run's engines, as for `tapdem run` (same results)");
       sub.add_flag("--quiet", a->quiet, "no progress output");
       return std::function<int()>([a] {
         if (a->quiet) a->o.progress = 0;

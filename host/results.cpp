@@ -633,8 +633,10 @@ std::string describe(const std::string& run_dir) {
     o << "  realizations: " << reals.size() << ", legs: " << legs.size()
       << ", taps that hit the settle time limit: " << unsettled << "\n";
   }
-  // As open_for_resume: a batched run commits rows out of tap order, so what a resume drops is
-  // every frame or trace whose tap has no committed row, not those past the last row's tap.
+  // As open_for_resume: a batched run commits rows out of tap order, so a resume drops every frame
+  // or trace whose tap has no committed row, not those past the last row's tap (and, since it cuts
+  // the rows back to its checkpoint's, those of rows after the checkpoint too: this file alone
+  // does not say which).
   std::set<std::int64_t> committed;
   for (const auto& r : rows) committed.insert(r.tap);
   auto summarize = [&](const char* what, const std::vector<std::int64_t>& taps,
@@ -646,7 +648,7 @@ std::string describe(const std::string& run_dir) {
     const auto later = std::count_if(taps.begin(), taps.end(), [&](auto t) { return committed.count(t) == 0; });
     o << "  " << what << ": " << taps.size();
     if (!taps.empty()) o << " (taps " << taps.front() << " .. " << taps.back() << ")";
-    if (later > 0) o << ", " << later << " of taps without a completed row (dropped on resume)";
+    if (later > 0) o << ", " << later << " without a completed row (dropped on resume, with any past the last checkpoint)";
     o << "\n";
   };
   summarize("frames", frames, frames_error);

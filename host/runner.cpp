@@ -91,8 +91,9 @@ std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, Settle
   reg.z_high = pour_z_top(scene);
   const auto d = draw_diameters(scene, seed);
   GrainSet g = random_insertion(d, reg, scene.container_height, seed ^ 0x5EEDull);
-  auto sys = std::make_unique<System>(engine_config(scene), g);
-  if (one_thread) sys->set_parallel_min_grains(std::numeric_limits<int>::max());
+  EngineConfig cfg = engine_config(scene);
+  if (one_thread) cfg.parallel_min_grains = std::numeric_limits<int>::max();  // from the first list build on
+  auto sys = std::make_unique<System>(cfg, g);
   const SettleResult s = settle_pile(*sys, scene, scene.pour_settle, false, 0, {});
   if (result) *result = s;
   // Grains fall faster in the pour than anything a tap produces; with an automatic step the taps
@@ -373,14 +374,16 @@ class Runner {
   double last_phi_ = NAN;
 };
 
-// --engines: how many engines a batch is dealt out to, each stepped by one host thread.
-void check_engines_option(const RunOptions& o) {
+// --engines: how many engines a batch is dealt out to, stepped side by side by the host threads.
+// `resuming`: the batch is the run directory's, not an option of the command.
+void check_engines_option(const RunOptions& o, bool resuming = false) {
   if (o.engines == 0) return;
   const std::string v = "--engines = " + std::to_string(o.engines);
   if (o.engines < 0) throw InputError(v + ": must be >= 0 (0: one engine per host thread where they divide the batch)");
   if (o.batch <= 1)
-    throw InputError(v + " with --batch = " + std::to_string(o.batch) +
-                     ": engines share out a batch; give --batch B >= 2, or drop --engines");
+    throw InputError(resuming ? v + ": RUNDIR = " + o.out_dir + " was not run batched (--batch), so it has no batch to deal out; drop --engines"
+                              : v + " with --batch = " + std::to_string(o.batch) +
+                                    ": engines share out a batch; give --batch B >= 2, or drop --engines");
   if (o.engines > o.batch)
     throw InputError(v + " with --batch = " + std::to_string(o.batch) + ": must be at most the batch (each engine holds a pile or more)");
   if (TAPDEM_OFFLOAD && o.engines > 1)
@@ -405,7 +408,6 @@ class BatchRunner {
     if (opt_.realization >= 0)
       throw InputError("--batch = " + std::to_string(opt_.batch) + " with --realization = " +
                        std::to_string(opt_.realization) + ": a batch runs several realizations; drop one of the two");
-    check_engines_option(opt_);
     pours_needed_ = pours_needed(scene_, schedule_);
   }
 
@@ -530,7 +532,7 @@ class BatchRunner {
       // The pours side by side as well, each on one thread (a pour's numbers do not depend on how
       // many threads run it).
       std::vector<std::exception_ptr> failed(solos.size());
-#pragma omp parallel for num_threads(engines) schedule(dynamic, 1)
+#pragma omp parallel for num_threads(std::min(engines, omp_get_max_threads())) schedule(dynamic, 1)
       for (int q = 0; q < n; ++q) {
         const auto u = static_cast<std::size_t>(q);
         try {
@@ -704,14 +706,20 @@ class BatchRunner {
     }
   }
 
-  // k steps of every engine; several engines step side by side, one host thread each, and meet
-  // only here (at every check or sample of a pile, a thousand steps or so apart).
+  // k steps of every engine with a pile in a tap; several engines step side by side on the host
+  // threads (--threads; a thread takes a contiguous share of them) and meet only here, at every
+  // check or sample of a pile (a thousand steps or so apart). An engine whose piles have all run
+  // their schedules rests: nothing of those piles is read again.
   void step_engines(std::int64_t k) {
     const int engines = static_cast<int>(eng_.size());
     if (engines == 1) return eng_[0]->run(k);
+    std::vector<char> busy(eng_.size(), 0);
+    for (std::size_t q = 0; q < piles_.size(); ++q)
+      if (piles_[q].in_tap) busy[static_cast<std::size_t>(eng_of_[q])] = 1;
     std::vector<std::exception_ptr> failed(eng_.size());
-#pragma omp parallel for num_threads(engines) schedule(static)
+#pragma omp parallel for num_threads(std::min(engines, omp_get_max_threads())) schedule(static)
     for (int e = 0; e < engines; ++e) {
+      if (!busy[static_cast<std::size_t>(e)]) continue;
       try {
         eng_[static_cast<std::size_t>(e)]->run(k);
       } catch (...) {  // an exception may not leave the region
@@ -828,7 +836,7 @@ int resume_run(const std::string& dir, const RunOptions& opt) {
   o.out_dir = dir;
   o.realization = realization.empty() ? -1 : std::stoi(realization);
   o.batch = batch.empty() ? 1 : std::stoi(batch);
-  check_engines_option(o);
+  check_engines_option(o, true);
   if (o.batch > 1) {
     BatchRunner runner(scene, o, dir);
     runner.resume_from_checkpoint();

@@ -777,7 +777,7 @@ void System::start_tap(int pile, double amplitude, double omega) {
   ContainerMotion& m = motions_[static_cast<std::size_t>(pile)];
   m.amplitude = amplitude;
   m.omega = omega;
-  m.t_start = time();
+  m.t_start = time(pile);
   m.steps = 0;
   m.active = true;
 }
@@ -1060,6 +1060,7 @@ System::Snapshot System::snapshot() {
   s.reals["power_contact"] = power_contact_;
   s.reals["power_wall"] = power_wall_;
   s.reals["clock"] = {t0_, dt_};
+  if (!pile_t0_.empty()) s.reals["pile_clock"] = pile_t0_;  // a batch's piles keep their own clocks
   std::vector<double> mot;
   std::vector<std::int64_t> msteps;
   for (const auto& m : motions_) {
@@ -1117,7 +1118,11 @@ void System::restore(const Snapshot& s) {
     power_wall_ = need("power_wall", power_wall_.size());
   }
   t0_ = clock[0];
-  pile_t0_.clear();  // a snapshot holds one clock
+  // A batch's snapshot holds each pile's clock; one written before 2026-12-24, or of one pile, only t0_.
+  pile_t0_.clear();
+  if (const auto it = s.reals.find("pile_clock");
+      piles_ > 1 && it != s.reals.end() && it->second.size() == static_cast<std::size_t>(piles_))
+    pile_t0_ = it->second;
   dt_ = clock[1];  // the run may have switched steps after its pour
   fprm_.dt = static_cast<real>(dt_);
   iprm_.dt = static_cast<real>(dt_);

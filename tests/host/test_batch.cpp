@@ -108,7 +108,11 @@ TEST(Batch, CheckpointOfABatchRestoresBitwise) {
   b->restore(snap);
   a->run(3000);
   b->run(3000);
-  for (int q = 0; q < 2; ++q) EXPECT_EQ(differences(make_frame(*a, q), make_frame(*b, q)), 0u) << "pile " << q;
+  for (int q = 0; q < 2; ++q) {
+    EXPECT_EQ(differences(make_frame(*a, q), make_frame(*b, q)), 0u) << "pile " << q;
+    EXPECT_EQ(a->time(q), b->time(q)) << "pile " << q << ": each pile's clock is in the snapshot";
+  }
+  EXPECT_NE(a->time(0), a->time(1)) << "the piles were poured apart, so their clocks differ";
   EXPECT_EQ(a->tap_finished(1), b->tap_finished(1));
 }
 

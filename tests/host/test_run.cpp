@@ -151,6 +151,14 @@ TEST(Run, BadEnginesOptionExitsTwoNamingTheRuleAndWritesNothing) {
     EXPECT_NE(o.out.find(c.says), std::string::npos) << c.args << ": " << o.out;
     EXPECT_FALSE(fs::exists(dir)) << c.args;
   }
+  // A run that was not batched has no batch to deal out: its resume refuses --engines, touching nothing.
+  const Out run = sh(kBin + " run " + kScene + " --out " + dir + " --quiet");
+  ASSERT_EQ(run.rc, 0) << run.out;
+  const Out r = sh(kBin + " resume " + dir + " --engines 2");
+  EXPECT_EQ(r.rc, 2) << r.out;
+  EXPECT_NE(r.out.find("--engines = 2: RUNDIR = " + dir + " was not run batched"), std::string::npos) << r.out;
+  EXPECT_EQ(tapdem::ResultsFile::read_taps(dir + "/results.h5").size(), 4u);
+  fs::remove_all(dir);
 }
 
 TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
@@ -263,7 +271,10 @@ void batched_run_equals_one_at_a_time(const std::string& name, int realizations,
     ASSERT_FALSE(run_and_kill(args, 3600000));
   }
   std::cout << "[run] batched run (" << realizations << " realizations) SIGKILLed " << kills << " times and resumed "
-            << resumes << " times; rows and frames compared with one-at-a-time realizations (tolerance 0)\n";
+            << resumes << " times; rows and frame positions compared with one-at-a-time realizations (tolerance 0), "
+               "frame times to 1e-9 s\n";
+  // Every resume variant ran at least once (the last resume runs to the end).
+  EXPECT_GE(resumes, static_cast<int>(resume_args.size()));
   expect_same_taps(ref + "/results.h5", cut + "/results.h5", true);
   fs::remove_all(ref);
   fs::remove_all(cut);
@@ -284,7 +295,12 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
   ASSERT_EQ(o.rc, 0) << o.out;
   const auto rows = tapdem::ResultsFile::read_taps(dir + "/results.h5");
   ASSERT_EQ(rows.size(), 8u);
-  // Every frame has its row, in whatever order the piles committed them.
+  // Every frame has its row, in whatever order the piles committed them. The check means something
+  // only where the last row committed is not the last tap's (true of this scene: realization 0
+  // finishes last); tapdem info once counted the frames past that row's tap as dropped.
+  std::int64_t last_frame = -1;
+  for (auto t : tapdem::ResultsFile::frame_taps(dir + "/results.h5")) last_frame = std::max(last_frame, t);
+  ASSERT_LT(rows.back().tap, last_frame) << "the piles finished in tap order: the info check below tests nothing";
   const Out info = sh(kBin + " info " + dir);
   EXPECT_EQ(info.out.find("dropped on resume"), std::string::npos) << info.out;
   for (const char* engines : {"1", "2"}) {

@@ -374,6 +374,21 @@ class Runner {
   double last_phi_ = NAN;
 };
 
+}  // namespace
+
+int batch_engines(int piles, std::int64_t grains_per_pile, int threads, int requested,
+                  std::int64_t parallel_min_grains, bool offload) {
+  if (offload) return 1;
+  int e = requested;
+  if (e == 0) {
+    const bool one_thread = static_cast<std::int64_t>(piles) * grains_per_pile < parallel_min_grains;
+    e = threads > 1 && (piles % threads == 0 || one_thread) ? threads : 1;
+  }
+  return std::max(1, std::min(e, piles));
+}
+
+namespace {
+
 // --engines: how many engines a batch is dealt out to, stepped side by side by the host threads.
 // `resuming`: the batch is the run directory's, not an option of the command.
 void check_engines_option(const RunOptions& o, bool resuming = false) {
@@ -458,6 +473,7 @@ class BatchRunner {
       solos.push_back(std::move(sys));
     }
     form_batch(solos);
+    note_engines();
     resumed_ = true;
     resumed_from_ = c.completed_taps;
     done_rows_ = c.completed_taps;
@@ -554,17 +570,24 @@ class BatchRunner {
       solos[u] = poured(piles_[u], std::move(solos[u]), res[u]);
     }
     form_batch(solos);
+    note_engines();
     checkpoint();
   }
 
-  // The engines a group of n piles is dealt out to (opt.engines; 0: one per host thread where the
-  // threads divide the group, else one engine on all of them).
-  int engines_for(int n) const {
-    if (TAPDEM_OFFLOAD) return 1;
+  // How the group is stepped, for the log: the automatic choice should be visible.
+  void note_engines() {
     const int threads = omp_get_max_threads();
-    int e = opt_.engines;
-    if (e == 0) e = threads > 1 && n % threads == 0 ? threads : 1;
-    return std::max(1, std::min(e, n));
+    std::string how = eng_.size() > 1
+                          ? std::to_string(eng_.size()) + " engines stepped side by side on " +
+                                std::to_string(std::min<int>(static_cast<int>(eng_.size()), threads)) + " threads"
+                          : "one batched engine on " + std::to_string(threads) + (threads > 1 ? " threads" : " thread");
+    progress_.note("tapdem: realizations " + std::to_string(piles_.front().r) + "-" + std::to_string(piles_.back().r) +
+                   ": " + how);
+  }
+
+  int engines_for(int n) const {
+    return batch_engines(n, scene_.count, omp_get_max_threads(), opt_.engines,
+                         engine_config(scene_).parallel_min_grains, TAPDEM_OFFLOAD);
   }
 
   // The group's piles as engines: contiguous runs of piles, as even as they go.

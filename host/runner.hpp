@@ -45,6 +45,14 @@ std::unique_ptr<System> pour_pile(const Scene& scene, std::uint64_t seed, Settle
 SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool tap,
                          double sample_interval, const std::function<void(double)>& sample);
 
+// The engines a batched group of `piles` piles is dealt out to, one host thread stepping each
+// (RunOptions::engines). `requested` 0 picks: one per thread where the threads divide the piles,
+// or where the whole group is under `parallel_min_grains` (one engine would run on one thread);
+// otherwise one engine on all threads, which an uneven deal would leave waiting on its largest
+// share. Never more engines than piles; offload builds always take one (it fills the device).
+int batch_engines(int piles, std::int64_t grains_per_pile, int threads, int requested,
+                  std::int64_t parallel_min_grains, bool offload);
+
 // Writes RUNDIR (refusing an existing one unless overwrite) and runs everything. Returns the exit code.
 int run_scene(const Scene& scene, const RunOptions& opt);
 // Continues RUNDIR from its newest valid checkpoint; the results equal an uninterrupted run's.

@@ -19,6 +19,7 @@
 #include "host/checkpoint.hpp"
 #include "test_support.hpp"
 #include "host/results.hpp"
+#include "host/runner.hpp"
 
 namespace fs = std::filesystem;
 
@@ -290,9 +291,12 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
   // resumed batch relaunched its finished piles past the end of their schedules).
   const std::string dir = tmpdir("batch-done");
   const std::string run = kBin + " run " + kScene + " --out " + dir +
-                          " --set run.realizations=2 --batch 2 --quiet --threads 2";
+                          " --set run.realizations=2 --batch 2 --threads 2";
   const Out o = sh(run);
   ASSERT_EQ(o.rc, 0) << o.out;
+  // The log says how the batch was stepped (the automatic choice: the threads divide the piles).
+  EXPECT_NE(o.out.find("tapdem: realizations 0-1: 2 engines stepped side by side on 2 threads"), std::string::npos)
+      << o.out;
   const auto rows = tapdem::ResultsFile::read_taps(dir + "/results.h5");
   ASSERT_EQ(rows.size(), 8u);
   // Every frame has its row, in whatever order the piles committed them. The check means something
@@ -304,11 +308,40 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
   const Out info = sh(kBin + " info " + dir);
   EXPECT_EQ(info.out.find("dropped on resume"), std::string::npos) << info.out;
   for (const char* engines : {"1", "2"}) {
-    const Out r = sh(kBin + " resume " + dir + " --quiet --threads 2 --engines " + engines);
+    const Out r = sh(kBin + " resume " + dir + " --threads 2 --engines " + engines);
     ASSERT_EQ(r.rc, 0) << r.out;
+    EXPECT_NE(r.out.find(std::string(engines) == "1" ? "realizations 0-1: one batched engine on 2 threads"
+                                                     : "realizations 0-1: 2 engines stepped side by side on 2 threads"),
+              std::string::npos)
+        << r.out;
     EXPECT_EQ(tapdem::ResultsFile::read_taps(dir + "/results.h5").size(), 8u) << "--engines " << engines;
   }
   fs::remove_all(dir);
+}
+
+TEST(Run, AutomaticEnginesFollowTheThreadsAndThePileSize) {
+  using tapdem::batch_engines;
+  constexpr std::int64_t kMin = 2000;  // engine.parallel_min_grains
+  // Threads that divide the piles: one engine each.
+  EXPECT_EQ(batch_engines(4, 10000, 2, 0, kMin, false), 2);
+  EXPECT_EQ(batch_engines(16, 60000, 16, 0, kMin, false), 16);
+  // An uneven deal of big piles: one engine on every thread.
+  EXPECT_EQ(batch_engines(3, 2000, 2, 0, kMin, false), 1);
+  EXPECT_EQ(batch_engines(4, 10000, 16, 0, kMin, false), 1);
+  // An uneven deal of a batch one engine would step on one thread: engines anyway, capped at the piles.
+  EXPECT_EQ(batch_engines(3, 200, 2, 0, kMin, false), 2);
+  EXPECT_EQ(batch_engines(3, 200, 16, 0, kMin, false), 3);
+  EXPECT_EQ(batch_engines(3, 666, 2, 0, kMin, false), 2);  // 1,998 grains in all
+  EXPECT_EQ(batch_engines(3, 667, 2, 0, kMin, false), 1);  // 2,001
+  // One thread, or offload: one engine.
+  EXPECT_EQ(batch_engines(4, 200, 1, 0, kMin, false), 1);
+  EXPECT_EQ(batch_engines(4, 200, 2, 0, kMin, true), 1);
+  EXPECT_EQ(batch_engines(4, 200, 2, 4, kMin, true), 1);
+  // Asked for: as asked, at most the piles.
+  EXPECT_EQ(batch_engines(4, 10000, 2, 4, kMin, false), 4);
+  EXPECT_EQ(batch_engines(4, 10000, 2, 1, kMin, false), 1);
+  EXPECT_EQ(batch_engines(3, 10000, 2, 2, kMin, false), 2);
+  EXPECT_EQ(batch_engines(2, 10000, 2, 8, kMin, false), 2);
 }
 
 TEST(Run, BatchDealtOutToEnginesEqualsOneAtATimeWhateverTheEnginesOnResume) {

@@ -321,7 +321,7 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
 
 TEST(Run, AutomaticEnginesFollowTheThreadsAndThePileSize) {
   using tapdem::batch_engines;
-  constexpr std::int64_t kMin = 2000;  // engine.parallel_min_grains
+  constexpr std::int64_t kMin = 2000;  // EngineConfig::parallel_min_grains
   // Threads that divide the piles: one engine each.
   EXPECT_EQ(batch_engines(4, 10000, 2, 0, kMin, false), 2);
   EXPECT_EQ(batch_engines(16, 60000, 16, 0, kMin, false), 16);

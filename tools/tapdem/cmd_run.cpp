@@ -28,7 +28,7 @@ cli::Registration run_cmd(
                      "step B realizations together in one batched engine (same results as one at a time)");
       sub.add_option("--engines", a->o.engines,
                      "deal a batch out to E engines, each stepped by one host thread (0: one per thread "
-                     "where the threads divide the batch or the batch is under engine.parallel_min_grains; "
+                     "where the threads divide the batch or the whole batch is under 2,000 grains; "
                      "1: one engine on all threads; same results)");
       sub.add_option("--set", a->set, "override a scene key, KEY=VALUE (repeatable)");
       sub.add_flag("--overwrite", a->o.overwrite, "replace an existing run directory");

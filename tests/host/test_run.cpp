@@ -223,8 +223,44 @@ TEST(Run, KilledAtRandomMomentsAndResumedEqualsUninterrupted) {
   fs::remove_all(cut);
 }
 
-// R realizations one at a time, then as a batch (`batch_args`) killed at random moments and
-// resumed, the k-th resume with resume_args[k % size]: rows and frames must be the same.
+// Starts `tapdem ARGS` and kills it with SIGKILL `ms` milliseconds after a checkpoint newer than
+// the newest in `dir` at the start appears; true if it was killed, false if it finished first.
+bool run_and_kill_after_checkpoint(const std::vector<std::string>& args, const std::string& dir, int ms) {
+  auto newest = [&] {
+    const auto c = tapdem::list_checkpoints(dir);
+    return c.empty() ? std::string() : *std::max_element(c.begin(), c.end());
+  };
+  const std::string before = newest();
+  const pid_t pid = fork();
+  if (pid == 0) {
+    std::vector<char*> argv;
+    argv.push_back(const_cast<char*>(kBin.c_str()));
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    const int devnull = open("/dev/null", 1);
+    dup2(devnull, 1);
+    dup2(devnull, 2);
+    execv(kBin.c_str(), argv.data());
+    _exit(127);
+  }
+  int st;
+  for (;;) {
+    if (waitpid(pid, &st, WNOHANG) == pid) return false;
+    if (newest() != before) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+  for (int waited = 0; waited < ms; waited += 2) {
+    if (waitpid(pid, &st, WNOHANG) == pid) return false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+  kill(pid, SIGKILL);
+  waitpid(pid, &st, 0);
+  return true;
+}
+
+// R realizations one at a time, then as a batch (`batch_args`) killed at a random moment and then
+// resumed and killed again each time a little after a new checkpoint, so every resume makes
+// progress and is cut short, the k-th with resume_args[k % size]: rows and frames must be the same.
 void batched_run_equals_one_at_a_time(const std::string& name, int realizations,
                                       const std::vector<std::string>& batch_args,
                                       const std::vector<std::vector<std::string>>& resume_args) {
@@ -252,21 +288,28 @@ void batched_run_equals_one_at_a_time(const std::string& name, int realizations,
   auto resumable = [&]() {
     return fs::exists(cut + "/results.h5") && !tapdem::list_checkpoints(cut).empty();
   };
-  int kills = 0, resumes = 0;
-  auto resume = [&](int ms) {
+  int kills = 0, resumes = 0, killed_resumes = 0;
+  std::uniform_int_distribution<int> after(0, std::max(10, int(0.03 * full_ms)));
+  auto resume = [&](bool to_the_end) {
     std::vector<std::string> r = {"resume", cut, "--quiet"};
     const auto& extra = resume_args[static_cast<std::size_t>(resumes++) % resume_args.size()];
     r.insert(r.end(), extra.begin(), extra.end());
-    return run_and_kill(r, ms);
+    return to_the_end ? run_and_kill(r, 3600000) : run_and_kill_after_checkpoint(r, cut, after(gen));
   };
-  for (int round = 0; kills < 4 && round < 40; ++round) {
-    if (!resumable()) fs::remove_all(cut);
-    const bool killed = resumable() ? resume(delay(gen)) : run_and_kill(args, delay(gen));
-    if (!killed) break;
+  // The first start, killed at a random moment (again while that leaves no checkpoint).
+  for (int round = 0; !resumable() && round < 40; ++round) {
+    fs::remove_all(cut);
+    if (!run_and_kill(args, delay(gen))) break;  // it outran its kill: nothing to resume
     ++kills;
   }
+  for (int round = 0; resumable() && round < 40 && killed_resumes < std::max(3, static_cast<int>(resume_args.size()));
+       ++round) {
+    if (!resume(false)) break;
+    ++kills;
+    ++killed_resumes;
+  }
   if (resumable()) {
-    ASSERT_FALSE(resume(3600000));
+    ASSERT_FALSE(resume(true));
   } else {
     fs::remove_all(cut);
     ASSERT_FALSE(run_and_kill(args, 3600000));
@@ -274,8 +317,8 @@ void batched_run_equals_one_at_a_time(const std::string& name, int realizations,
   std::cout << "[run] batched run (" << realizations << " realizations) SIGKILLed " << kills << " times and resumed "
             << resumes << " times; rows and frame positions compared with one-at-a-time realizations (tolerance 0), "
                "frame times to 1e-9 s\n";
-  // Every resume variant ran at least once (the last resume runs to the end).
-  EXPECT_GE(resumes, static_cast<int>(resume_args.size()));
+  // Every resume variant was cut short at least once, mid-run.
+  EXPECT_GE(killed_resumes, static_cast<int>(resume_args.size()));
   expect_same_taps(ref + "/results.h5", cut + "/results.h5", true);
   fs::remove_all(ref);
   fs::remove_all(cut);

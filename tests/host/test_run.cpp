@@ -37,8 +37,8 @@ std::string tmpdir(const std::string& name) {
   return d.string();
 }
 
-// Starts `tapdem ARGS` and kills it with SIGKILL after `ms` milliseconds; true if it was killed.
-bool run_and_kill(const std::vector<std::string>& args, int ms) {
+// Starts `tapdem ARGS` in the background, its output discarded.
+pid_t spawn(const std::vector<std::string>& args) {
   const pid_t pid = fork();
   if (pid == 0) {
     std::vector<char*> argv;
@@ -51,6 +51,12 @@ bool run_and_kill(const std::vector<std::string>& args, int ms) {
     execv(kBin.c_str(), argv.data());
     _exit(127);
   }
+  return pid;
+}
+
+// Starts `tapdem ARGS` and kills it with SIGKILL after `ms` milliseconds; true if it was killed.
+bool run_and_kill(const std::vector<std::string>& args, int ms) {
+  const pid_t pid = spawn(args);
   for (int waited = 0; waited < ms; waited += 5) {
     int st;
     if (waitpid(pid, &st, WNOHANG) == pid) return false;  // finished before the kill
@@ -231,18 +237,7 @@ bool run_and_kill_after_checkpoint(const std::vector<std::string>& args, const s
     return c.empty() ? std::string() : *std::max_element(c.begin(), c.end());
   };
   const std::string before = newest();
-  const pid_t pid = fork();
-  if (pid == 0) {
-    std::vector<char*> argv;
-    argv.push_back(const_cast<char*>(kBin.c_str()));
-    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    const int devnull = open("/dev/null", 1);
-    dup2(devnull, 1);
-    dup2(devnull, 2);
-    execv(kBin.c_str(), argv.data());
-    _exit(127);
-  }
+  const pid_t pid = spawn(args);
   int st;
   for (;;) {
     if (waitpid(pid, &st, WNOHANG) == pid) return false;

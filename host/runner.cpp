@@ -376,6 +376,24 @@ class Runner {
 
 }  // namespace
 
+void side_by_side(int count, int threads, const std::function<void(int)>& fn) {
+  if (threads <= 1 || count <= 1) {
+    for (int q = 0; q < count; ++q) fn(q);
+    return;
+  }
+  std::vector<std::exception_ptr> failed(static_cast<std::size_t>(count));
+#pragma omp parallel for num_threads(std::min(threads, count)) schedule(static)
+  for (int q = 0; q < count; ++q) {
+    try {
+      fn(q);
+    } catch (...) {  // an exception may not leave the region
+      failed[static_cast<std::size_t>(q)] = std::current_exception();
+    }
+  }
+  for (const auto& f : failed)
+    if (f) std::rethrow_exception(f);
+}
+
 int batch_engines(int piles, std::int64_t grains_per_pile, int threads, int requested,
                   std::int64_t parallel_min_grains, bool offload) {
   if (offload) return 1;
@@ -543,28 +561,13 @@ class BatchRunner {
     const int n = static_cast<int>(piles_.size());
     std::vector<std::unique_ptr<System>> solos(static_cast<std::size_t>(n));
     std::vector<SettleResult> res(solos.size());
-    const int engines = engines_for(n);
-    if (engines > 1) {
-      // The pours side by side as well, each on one thread (a pour's numbers do not depend on how
-      // many threads run it).
-      std::vector<std::exception_ptr> failed(solos.size());
-#pragma omp parallel for num_threads(std::min(engines, omp_get_max_threads())) schedule(dynamic, 1)
-      for (int q = 0; q < n; ++q) {
-        const auto u = static_cast<std::size_t>(q);
-        try {
-          solos[u] = pour_pile(scene_, pour_seed(piles_[u]), &res[u], true);
-        } catch (...) {  // an exception may not leave the region
-          failed[u] = std::current_exception();
-        }
-      }
-      for (const auto& f : failed)
-        if (f) std::rethrow_exception(f);
-    } else {
-      for (int q = 0; q < n; ++q) {
-        const auto u = static_cast<std::size_t>(q);
-        solos[u] = pour_pile(scene_, pour_seed(piles_[u]), &res[u]);
-      }
-    }
+    // With engines side by side the pours are too, each on one thread (a pour's numbers do not
+    // depend on how many threads run it); with one engine, one after another on all threads.
+    const bool apart = engines_for(n) > 1;
+    side_by_side(n, apart ? omp_get_max_threads() : 1, [&](int q) {
+      const auto u = static_cast<std::size_t>(q);
+      solos[u] = pour_pile(scene_, pour_seed(piles_[u]), &res[u], apart);
+    });
     for (int q = 0; q < n; ++q) {
       const auto u = static_cast<std::size_t>(q);
       solos[u] = poured(piles_[u], std::move(solos[u]), res[u]);
@@ -739,18 +742,9 @@ class BatchRunner {
     std::vector<char> busy(eng_.size(), 0);
     for (std::size_t q = 0; q < piles_.size(); ++q)
       if (piles_[q].in_tap) busy[static_cast<std::size_t>(eng_of_[q])] = 1;
-    std::vector<std::exception_ptr> failed(eng_.size());
-#pragma omp parallel for num_threads(std::min(engines, omp_get_max_threads())) schedule(static)
-    for (int e = 0; e < engines; ++e) {
-      if (!busy[static_cast<std::size_t>(e)]) continue;
-      try {
-        eng_[static_cast<std::size_t>(e)]->run(k);
-      } catch (...) {  // an exception may not leave the region
-        failed[static_cast<std::size_t>(e)] = std::current_exception();
-      }
-    }
-    for (const auto& f : failed)
-      if (f) std::rethrow_exception(f);
+    side_by_side(engines, omp_get_max_threads(), [&](int e) {
+      if (busy[static_cast<std::size_t>(e)]) eng_[static_cast<std::size_t>(e)]->run(k);
+    });
   }
 
   void checkpoint() {

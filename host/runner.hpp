@@ -53,6 +53,10 @@ SettleResult settle_pile(System& sys, const Scene& scene, const Settle& c, bool 
 int batch_engines(int piles, std::int64_t grains_per_pile, int threads, int requested,
                   std::int64_t parallel_min_grains, bool offload);
 
+// fn(0) .. fn(count - 1) side by side on `threads` host threads (a contiguous share each; 1: in
+// order on the calling thread). The first exception by index is rethrown once all have run.
+void side_by_side(int count, int threads, const std::function<void(int)>& fn);
+
 // Writes RUNDIR (refusing an existing one unless overwrite) and runs everything. Returns the exit code.
 int run_scene(const Scene& scene, const RunOptions& opt);
 // Continues RUNDIR from its newest valid checkpoint; the results equal an uninterrupted run's.

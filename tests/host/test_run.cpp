@@ -358,28 +358,35 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
 }
 
 TEST(Run, AutomaticEnginesFollowTheThreadsAndThePileSize) {
-  using tapdem::batch_engines;
   constexpr std::int64_t kMin = 2000;  // EngineConfig::parallel_min_grains
-  // Threads that divide the piles: one engine each.
-  EXPECT_EQ(batch_engines(4, 10000, 2, 0, kMin, false), 2);
-  EXPECT_EQ(batch_engines(16, 60000, 16, 0, kMin, false), 16);
-  // An uneven deal of big piles: one engine on every thread.
-  EXPECT_EQ(batch_engines(3, 2000, 2, 0, kMin, false), 1);
-  EXPECT_EQ(batch_engines(4, 10000, 16, 0, kMin, false), 1);
-  // An uneven deal of a batch one engine would step on one thread: engines anyway, capped at the piles.
-  EXPECT_EQ(batch_engines(3, 200, 2, 0, kMin, false), 2);
-  EXPECT_EQ(batch_engines(3, 200, 16, 0, kMin, false), 3);
-  EXPECT_EQ(batch_engines(3, 666, 2, 0, kMin, false), 2);  // 1,998 grains in all
-  EXPECT_EQ(batch_engines(3, 667, 2, 0, kMin, false), 1);  // 2,001
-  // One thread, or offload: one engine.
-  EXPECT_EQ(batch_engines(4, 200, 1, 0, kMin, false), 1);
-  EXPECT_EQ(batch_engines(4, 200, 2, 0, kMin, true), 1);
-  EXPECT_EQ(batch_engines(4, 200, 2, 4, kMin, true), 1);
-  // Asked for: as asked, at most the piles.
-  EXPECT_EQ(batch_engines(4, 10000, 2, 4, kMin, false), 4);
-  EXPECT_EQ(batch_engines(4, 10000, 2, 1, kMin, false), 1);
-  EXPECT_EQ(batch_engines(3, 10000, 2, 2, kMin, false), 2);
-  EXPECT_EQ(batch_engines(2, 10000, 2, 8, kMin, false), 2);
+  const struct {
+    int piles;
+    std::int64_t grains;
+    int threads, requested;
+    bool offload;
+    int engines;
+    const char* why;
+  } cases[] = {
+      {4, 10000, 2, 0, false, 2, "threads that divide the piles: one engine each"},
+      {16, 60000, 16, 0, false, 16, "threads that divide the piles: one engine each"},
+      {3, 2000, 2, 0, false, 1, "an uneven deal of big piles: one engine on every thread"},
+      {4, 10000, 16, 0, false, 1, "an uneven deal of big piles: one engine on every thread"},
+      {3, 200, 2, 0, false, 2, "a batch one engine would step on one thread: engines anyway"},
+      {3, 200, 16, 0, false, 3, "the same, capped at the piles"},
+      {3, 666, 2, 0, false, 2, "1,998 grains in all: under the threshold"},
+      {3, 667, 2, 0, false, 1, "2,001 grains in all: over it"},
+      {4, 200, 1, 0, false, 1, "one thread"},
+      {4, 200, 2, 0, true, 1, "offload"},
+      {4, 200, 2, 4, true, 1, "offload, whatever is asked"},
+      {4, 10000, 2, 4, false, 4, "asked for"},
+      {4, 10000, 2, 1, false, 1, "asked for"},
+      {3, 10000, 2, 2, false, 2, "asked for"},
+      {2, 10000, 2, 8, false, 2, "asked for: at most the piles"},
+  };
+  for (const auto& c : cases)
+    EXPECT_EQ(tapdem::batch_engines(c.piles, c.grains, c.threads, c.requested, kMin, c.offload), c.engines)
+        << c.piles << " piles of " << c.grains << " grains, " << c.threads << " threads, --engines "
+        << c.requested << (c.offload ? ", offload" : "") << ": " << c.why;
 }
 
 TEST(Run, BatchDealtOutToEnginesEqualsOneAtATimeWhateverTheEnginesOnResume) {

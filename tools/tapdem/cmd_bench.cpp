@@ -534,8 +534,7 @@ int bench(const Options& o) {
     for (const auto& e : engines) engine_bytes += static_cast<double>(e->buffer_bytes());
     const int count = o.piles;
     auto step_all = [&](std::int64_t steps) {
-#pragma omp parallel for num_threads(engine_threads) schedule(static)
-      for (int q = 0; q < count; ++q) engines[static_cast<std::size_t>(q)]->run(steps);
+      side_by_side(count, engine_threads, [&](int q) { engines[static_cast<std::size_t>(q)]->run(steps); });
     };
     step_all(o.warmup);
     // The copies step alike (checked below), so the first one's steps and rebuilds are each one's.

@@ -883,33 +883,48 @@ void System::compute_forces() {
 
 void System::forces_and_kick(const IntegrateParams& prm) { forces_and_kick(prm, contact_count(), nullptr); }
 
-void System::forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first) {
+void System::forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first,
+                             FirstHalf* next) {
   enter();
-  SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}, first};
+  SecondHalf kick{prm, feat_.tally ? tview() : TallyView{}, first, next};
   contact_forces(feat_, pview(), nview(cur_), force_pairview(touching), wview(), box_, fprm_,
                  fwall_z_.data(), &kick, on_device_);
   balance_threads();
 }
 
-void System::step() {
+void System::advance(bool ahead) {
   enter();
   ++step_in_epoch_;
   ++stats_.steps;
   for (auto& m : motions_) ++m.steps;
   update_container();  // the walls' state for this step's forces; the first half does not read it
   const real half = skin_ * real(0.5);
+  // The guard reads this step's own state, so its steps do not run ahead.
+  const bool guard = cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0;
+  FirstHalf next{iprm_, half * half};
+  FirstHalf* const then = ahead && !guard ? &next : nullptr;
   // The force kernel takes the first half too, so that a step on host threads is one parallel
-  // region (FirstHalf). When the skin no longer holds, it returns before the forces: the list is
-  // rebuilt and the forces computed by a second call.
+  // region (FirstHalf), unless the last step took it (ahead_). When the skin no longer holds, it
+  // returns before the forces: the list is rebuilt and the forces computed by a second call.
   // The sparse test of both calls uses the last step's count: a call that returns early counts none.
   const std::int64_t touching = contact_count();
-  FirstHalf first{iprm_, half * half};
-  forces_and_kick(iprm_, touching, &first);
-  if (first.moved2 > first.rebuild_d2) {
-    rebuild();
-    forces_and_kick(iprm_, touching, nullptr);
+  if (ahead_) {
+    ahead_ = false;
+    if (ahead_moved2_ > half * half) rebuild();
+    forces_and_kick(iprm_, touching, nullptr, then);
+  } else {
+    FirstHalf first{iprm_, half * half};
+    forces_and_kick(iprm_, touching, &first, then);
+    if (first.moved2 > first.rebuild_d2) {
+      rebuild();
+      forces_and_kick(iprm_, touching, nullptr, then);
+    }
   }
-  if (cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0) check_now();
+  if (then != nullptr) {
+    ahead_ = true;
+    ahead_moved2_ = next.moved2;
+  }
+  if (guard) check_now();
 }
 
 void System::check_now() {

@@ -87,9 +87,11 @@ class System {
   System(const System&) = delete;
   System& operator=(const System&) = delete;
 
-  void step();
+  void step() { advance(false); }
+  // n steps; within them each step's kernel also takes the next one's first half (SecondHalf::next),
+  // bit for bit what n step() calls give.
   void run(std::int64_t n) {
-    for (std::int64_t k = 0; k < n; ++k) step();
+    for (std::int64_t k = 0; k < n; ++k) advance(k + 1 < n);
   }
   // Host-thread policy for this engine's loops (set at each public entry: engines may coexist).
   void enter() const { g_host_parallel = n_ >= cfg_.parallel_min_grains; }
@@ -215,7 +217,14 @@ class System {
   // list and split; nullptr: unlinks them.
   void sync_cross(const index_t* split, int threads);
   // forces_and_kick with the last call's contact count and, for a step, the fused first half.
-  void forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first);
+  void forces_and_kick(const IntegrateParams& prm, std::int64_t touching, FirstHalf* first,
+                       FirstHalf* next = nullptr);
+  // One step; with ahead, its kernel takes the next step's first half as well.
+  void advance(bool ahead);
+  // The last step took this step's first half (SecondHalf::next), and how far the grains have
+  // moved since the list was built with it.
+  bool ahead_ = false;
+  real ahead_moved2_ = 0;
   void balance_threads();  // after a force call: every so often, moves the threads' cuts
   // The piles for the threads' cuts (balance.hpp): equal, and pile by pile, as the constructor
   // lays them out and the cell order (pile-major keys) keeps them.

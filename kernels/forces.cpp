@@ -643,6 +643,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   // step; handing out chunks dynamically made both threads read what the other core wrote, 0.6x as
   // fast here. Offload runs each pass as one device loop over everything.
   FirstHalf* fused = kicked ? kick->first : nullptr;
+  FirstHalf* ahead = kicked ? kick->next : nullptr;
 #if TAPDEM_OFFLOAD
   // A device loop of its own: launches are asynchronous there, so no region is saved by fusing.
   if (fused != nullptr) {
@@ -652,6 +653,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
 #else
   SpinBarrier barrier;
   if (fused != nullptr) fused->moved2 = 0;
+  if (ahead != nullptr) ahead->moved2 = 0;
 #pragma omp parallel if(::tapdem::g_host_parallel)
 #endif
   {
@@ -904,6 +906,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     barrier.wait(threads);
     clock.resume();
 #endif
+    [[maybe_unused]] real ahead_most = 0;  // the next step's first half (SecondHalf::next)
     {
       // Pass 2: each grain sums its pairs in partner-id order (a lower partner's result negated),
       // reading every result through its slot's compact pair, then its walls (floor, side, lid),
@@ -1031,6 +1034,14 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                                                   acc.s[5][l], acc.fwall[l],
                                                   Moving ? bx.vz[q] : real(0));
           }
+#if !TAPDEM_OFFLOAD
+          if (ahead != nullptr) {
+            // The block's grains are still in this core's cache.
+            const real most = ahead->prm.rotation ? first_half_range<true>(p, ahead->prm, ib, ie)
+                                                  : first_half_range<false>(p, ahead->prm, ib, ie);
+            ahead_most = ahead_most < most ? most : ahead_most;
+          }
+#endif
         }
       } else {
         TAPDEM_GRAIN_LOOP(on_device)
@@ -1090,12 +1101,28 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           sink.template store<kFriction, Tally>(i, vxi, vyi, vzi, s[0], s[1], s[2], s[3], s[4],
                                                 s[5], fwall, vwall);
         }
+#if !TAPDEM_OFFLOAD
+        if (ahead != nullptr)
+          ahead_most = ahead->prm.rotation ? first_half_range<true>(p, ahead->prm, g0, g1)
+                                           : first_half_range<false>(p, ahead->prm, g0, g1);
+#endif
       }
     }
 #if !TAPDEM_OFFLOAD
+    if (ahead != nullptr) {
+      // The largest displacement of all: a maximum, the same whatever the order; the region's end
+      // is the barrier that makes it whole.
+      std::atomic_ref<real> all(ahead->moved2);
+      for (real cur = all.load(std::memory_order_relaxed);
+           ahead_most > cur && !all.compare_exchange_weak(cur, ahead_most, std::memory_order_relaxed);) {
+      }
+    }
     }  // go
 #endif
   }
+#if TAPDEM_OFFLOAD
+  if (ahead != nullptr) ahead->moved2 = integrate_first_half(p, ahead->prm, on_device);
+#endif
 }
 
 template <TangentialMode Mode, bool Poly, bool Moving, bool Batched>

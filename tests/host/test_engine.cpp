@@ -258,6 +258,68 @@ TEST(Engine, EveryForceInstructionSetGivesIdenticalTrajectories) {
   }
 }
 
+// System::run lets each step's kernel take the next step's first half (SecondHalf::next); n steps
+// of a run must be bitwise n single steps, with the same rebuilds, for every instruction set, on
+// one and two threads, through a pour's dense steps, a tap's sparse ones, the guard's steps (which
+// do not run ahead) and runs of one step.
+struct Stepped {
+  std::vector<double> state;
+  EngineStats stats;
+};
+Stepped run_ahead_pile(ForceIsa isa, int threads, bool one_at_a_time, int guard_every) {
+  const ForceIsa before = force_isa();
+  EXPECT_TRUE(set_force_isa(isa));
+  const int before_threads = omp_get_max_threads();
+  omp_set_num_threads(threads);
+  EngineConfig c = isa_config(0.5, true);
+  c.parallel_min_grains = 0;  // the 400 grains on every thread asked for
+  c.guard_every = guard_every;
+  System s(c, isa_lattice(c));
+  auto advance = [&](int n) {
+    if (one_at_a_time) {
+      for (int k = 0; k < n; ++k) s.step();
+    } else {
+      s.run(n);
+    }
+  };
+  advance(3000);
+  advance(1);
+  s.start_tap(0.001, kOmega);
+  advance(3000);
+  omp_set_num_threads(before_threads);
+  set_force_isa(before);
+  return {state_by_id(s), s.stats()};
+}
+
+TEST(Engine, RunningAheadGivesTheBitsOfOneStepAtATime) {
+  std::vector<ForceIsa> isas = vector_isas();
+  isas.insert(isas.begin(), ForceIsa::base);
+  // Without the guard every step of a run but its last runs ahead, so a rebuild the grains' advance
+  // calls for must come from it; with a guard every 7 steps, runs ahead alternate with steps that
+  // do not.
+  for (const int guard : {0, 7}) {
+    const Stepped ref = run_ahead_pile(ForceIsa::base, 1, true, guard);
+    EXPECT_GT(ref.stats.rebuilds, 10) << "few rebuilds inside the runs: the test no longer covers them";
+    for (const ForceIsa isa : isas) {
+      for (const int threads : {1, 2}) {
+        const Stepped b = run_ahead_pile(isa, threads, false, guard);
+        ASSERT_EQ(ref.state.size(), b.state.size());
+        std::size_t differ = 0;
+        for (std::size_t k = 0; k < ref.state.size(); ++k) differ += ref.state[k] != b.state[k];
+        std::cout << "[engine] " << force_isa_name(isa) << ", " << threads << " threads, guard every "
+                  << guard << ": runs whose steps take the next first half vs single base steps (7001 steps, "
+                  << b.stats.rebuilds << " rebuilds): " << differ << " of " << ref.state.size()
+                  << " values differ (tolerance 0, bitwise)\n";
+        const std::string what = std::string(force_isa_name(isa)) + ", " + std::to_string(threads) +
+                                 " threads, guard " + std::to_string(guard);
+        EXPECT_EQ(differ, 0u) << what;
+        EXPECT_EQ(b.stats.steps, ref.stats.steps) << what;
+        EXPECT_EQ(b.stats.rebuilds, ref.stats.rebuilds) << what;
+      }
+    }
+  }
+}
+
 // On steps where under a fifth of the listed pairs touch (PairView::hot), a vector instance
 // evaluates only the touching pairs' law, clears only the pairs that may hold results
 // (PairView::live) and skips the pair sums of the grains with no contact. A lattice dropped with

@@ -898,10 +898,10 @@ void System::advance(bool ahead) {
   ++stats_.steps;
   for (auto& m : motions_) ++m.steps;
   update_container();  // the walls' state for this step's forces; the first half does not read it
-  const real half = skin_ * real(0.5);
+  const real half = skin_ * real(0.5), rebuild_d2 = half * half;
   // The guard reads this step's own state, so its steps do not run ahead.
   const bool guard = cfg_.guard_every > 0 && stats_.steps % cfg_.guard_every == 0;
-  FirstHalf next{iprm_, half * half};
+  FirstHalf next{iprm_, rebuild_d2};
   FirstHalf* const then = ahead && !guard ? &next : nullptr;
   // The force kernel takes the first half too, so that a step on host threads is one parallel
   // region (FirstHalf), unless the last step took it (ahead_). When the skin no longer holds, it
@@ -910,12 +910,12 @@ void System::advance(bool ahead) {
   const std::int64_t touching = contact_count();
   if (ahead_) {
     ahead_ = false;
-    if (ahead_moved2_ > half * half) rebuild();
+    if (ahead_moved2_ > rebuild_d2) rebuild();
     forces_and_kick(iprm_, touching, nullptr, then);
   } else {
-    FirstHalf first{iprm_, half * half};
+    FirstHalf first{iprm_, rebuild_d2};
     forces_and_kick(iprm_, touching, &first, then);
-    if (first.moved2 > first.rebuild_d2) {
+    if (first.moved2 > rebuild_d2) {
       rebuild();
       forces_and_kick(iprm_, touching, nullptr, then);
     }

@@ -34,7 +34,21 @@ namespace {
 
 constexpr bool kVector = TAPDEM_FORCE_VECTOR != 0;
 
+// A FirstHalf's advance of the grains [i0, i1): their largest squared displacement.
+inline real first_half_span(const ParticleView& p, const FirstHalf& h, index_t i0, index_t i1) {
+  return h.prm.rotation ? first_half_range<true>(p, h.prm, i0, i1)
+                        : first_half_range<false>(p, h.prm, i0, i1);
+}
+
 #if !TAPDEM_OFFLOAD
+// Raises a maximum the host threads share to `most`: the same whatever the order they come in.
+inline void raise_max(real& shared, real most) {
+  std::atomic_ref<real> all(shared);
+  for (real cur = all.load(std::memory_order_relaxed);
+       most > cur && !all.compare_exchange_weak(cur, most, std::memory_order_relaxed);) {
+  }
+}
+
 // The barriers inside the host region. libgomp's last thread to arrive at a barrier always makes a
 // futex system call (1.6 us a barrier on the project's VM, against 0.2 us here). The waiting threads
 // spin, and yield once the wait is long, as when there are more threads than cores.
@@ -683,16 +697,11 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
     if (fused != nullptr) {
       // The fused first half step (FirstHalf) over this thread's grains, then the largest
       // displacement of all: a maximum, the same whatever the order the threads arrive in.
-      const real most = fused->prm.rotation ? first_half_range<true>(p, fused->prm, g0, g1)
-                                            : first_half_range<false>(p, fused->prm, g0, g1);
-      std::atomic_ref<real> all(fused->moved2);
-      for (real cur = all.load(std::memory_order_relaxed);
-           most > cur && !all.compare_exchange_weak(cur, most, std::memory_order_relaxed);) {
-      }
+      raise_max(fused->moved2, first_half_span(p, *fused, g0, g1));
       clock.pause();
-      barrier.wait(threads);  // every grain has moved, and `all` holds the maximum
+      barrier.wait(threads);  // every grain has moved, and moved2 holds the maximum
       clock.resume();
-      go = !(all.load(std::memory_order_relaxed) > fused->rebuild_d2);
+      go = !(std::atomic_ref<real>(fused->moved2).load(std::memory_order_relaxed) > fused->rebuild_d2);
     }
     if (go) {
 #endif
@@ -1037,8 +1046,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
 #if !TAPDEM_OFFLOAD
           if (ahead != nullptr) {
             // The block's grains are still in this core's cache.
-            const real most = ahead->prm.rotation ? first_half_range<true>(p, ahead->prm, ib, ie)
-                                                  : first_half_range<false>(p, ahead->prm, ib, ie);
+            const real most = first_half_span(p, *ahead, ib, ie);
             ahead_most = ahead_most < most ? most : ahead_most;
           }
 #endif
@@ -1102,21 +1110,13 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                                                 s[5], fwall, vwall);
         }
 #if !TAPDEM_OFFLOAD
-        if (ahead != nullptr)
-          ahead_most = ahead->prm.rotation ? first_half_range<true>(p, ahead->prm, g0, g1)
-                                           : first_half_range<false>(p, ahead->prm, g0, g1);
+        if (ahead != nullptr) ahead_most = first_half_span(p, *ahead, g0, g1);
 #endif
       }
     }
 #if !TAPDEM_OFFLOAD
-    if (ahead != nullptr) {
-      // The largest displacement of all: a maximum, the same whatever the order; the region's end
-      // is the barrier that makes it whole.
-      std::atomic_ref<real> all(ahead->moved2);
-      for (real cur = all.load(std::memory_order_relaxed);
-           ahead_most > cur && !all.compare_exchange_weak(cur, ahead_most, std::memory_order_relaxed);) {
-      }
-    }
+    // The region's end is the barrier that makes the largest displacement whole.
+    if (ahead != nullptr) raise_max(ahead->moved2, ahead_most);
     }  // go
 #endif
   }

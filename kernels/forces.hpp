@@ -34,8 +34,9 @@ struct SecondHalf {
   IntegrateParams prm;
   TallyView tally;            // the energy ledger, for instances with Features::tally
   FirstHalf* first = nullptr;  // take the step's first half as well (FirstHalf)
-  // Then take the next step's first half too (its moved2 out), each grain right after its kick,
-  // and the next call passes no `first`: on host threads a step of a run then synchronises once
+  // Then take the next step's first half too (its moved2 out), each block of grains right after
+  // its kick (the scalar instance: each thread's grains after theirs), and the next call passes no
+  // `first`: on host threads a step of a run then synchronises once
   // less, and a block of grains advances while it is in cache. The same arithmetic on the same
   // values as the next step's own first half, so the same bits; nothing may read the state between.
   FirstHalf* next = nullptr;

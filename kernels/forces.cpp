@@ -294,6 +294,50 @@ inline void transpose_rows(Row a, Row b, Row c, Row d, real* o0, real* o1, real*
   store_row(kHalves ? o1 : o2, __builtin_shuffle(t1, t3, RowIndex{0, 1, 4, 5}));
   store_row(o3, __builtin_shuffle(t1, t3, RowIndex{2, 3, 6, 7}));
 }
+
+// Eight pairs' first two rows at once in float, where 8 reals fill a 256-bit register: one
+// 8-wide load a grain for [x y z r vx vy vz 1/m] and an 8 x 8 transpose, instead of two 4-wide
+// loads and two 4 x 4 transposes per four pairs (1.06x on the settled pile; the same in double
+// with 512-bit rows was 0.97-0.99x, docs/performance.md). Each stage's interleave is one
+// instruction at that width: unpacklo/hi per 128-bit lane, a shuffle, then one across halves.
+constexpr bool kWideRows = sizeof(real) == 4;
+typedef real Row8 __attribute__((vector_size(8 * sizeof(real))));
+typedef RowIndexElement Row8Index __attribute__((vector_size(8 * sizeof(real))));
+
+inline Row8 load_row8(const real* p) {
+  Row8 r;
+  __builtin_memcpy(&r, p, sizeof r);
+  return r;
+}
+inline void store_row8(real* p, Row8 r) { __builtin_memcpy(p, &r, sizeof r); }
+
+// Rows r[0..7] to columns: o[c] receives (r[0][c], ..., r[7][c]).
+inline void transpose_rows8(const Row8 (&r)[8], real* const (&o)[8]) {
+  constexpr bool kDouble = sizeof(real) == 8;
+  // Double: [a0 b0 a2 b2 ...] and [a1 b1 a3 b3 ...]; float: [a0 b0 a1 b1 | a4 b4 a5 b5] and the rest.
+  constexpr Row8Index kLo = kDouble ? Row8Index{0, 8, 2, 10, 4, 12, 6, 14} : Row8Index{0, 8, 1, 9, 4, 12, 5, 13};
+  constexpr Row8Index kHi = kDouble ? Row8Index{1, 9, 3, 11, 5, 13, 7, 15} : Row8Index{2, 10, 3, 11, 6, 14, 7, 15};
+  constexpr Row8Index kPairLo = {0, 1, 8, 9, 4, 5, 12, 13}, kPairHi = {2, 3, 10, 11, 6, 7, 14, 15};
+  constexpr Row8Index kHalfLo = {0, 1, 2, 3, 8, 9, 10, 11}, kHalfHi = {4, 5, 6, 7, 12, 13, 14, 15};
+  Row8 t[8], u[8];
+  for (int q = 0; q < 4; ++q) {
+    t[2 * q] = __builtin_shuffle(r[2 * q], r[2 * q + 1], kLo);
+    t[2 * q + 1] = __builtin_shuffle(r[2 * q], r[2 * q + 1], kHi);
+  }
+  for (int h = 0; h < 2; ++h) {
+    const int b = 4 * h;
+    u[b + 0] = __builtin_shuffle(t[b + 0], t[b + 2], kPairLo);
+    u[b + 1] = __builtin_shuffle(t[b + 0], t[b + 2], kPairHi);
+    u[b + 2] = __builtin_shuffle(t[b + 1], t[b + 3], kPairLo);
+    u[b + 3] = __builtin_shuffle(t[b + 1], t[b + 3], kPairHi);
+  }
+  // u[m] holds columns c and c + 4 of rows 0-3 (u[4 + m] of rows 4-7), with c per width.
+  constexpr int kCol[4] = {0, kDouble ? 2 : 1, kDouble ? 1 : 2, 3};
+  for (int m = 0; m < 4; ++m) {
+    store_row8(o[kCol[m]], __builtin_shuffle(u[m], u[m + 4], kHalfLo));
+    store_row8(o[kCol[m] + 4], __builtin_shuffle(u[m], u[m + 4], kHalfHi));
+  }
+}
 #pragma GCC diagnostic pop
 
 // Where wall w (floor, side or lid) meets a grain at (x, y, z) of radius r: the overlap (<= 0:
@@ -828,7 +872,34 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               if constexpr (kFriction)
                 transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
             };
+            // Eight pairs from their rows (kWideRows): [x y z r vx vy vz 1/m] as one row a grain.
+            [[maybe_unused]] auto stage_rows8 = [&](index_t k8) {
+              const Row8 flip8 = {1, 1, 1, -1, 1, 1, 1, -1};
+              Row8 d[8];
+              [[maybe_unused]] Row a[8];
+              for (int q = 0; q < 8; ++q) {
+                const real* pi = ring + kPack * (first[k8 + q] & ring_mask);
+                const real* pj = ring + kPack * (second[k8 + q] & ring_mask);
+                d[q] = load_row8(pi) - load_row8(pj) * flip8;
+                if constexpr (kFriction) {
+                  const Row ai = load_row(pi + 8), aj = load_row(pj + 8);
+                  a[q] = __builtin_shuffle(ai + aj, ai * aj, RowIndex{0, 1, 2, 7});
+                } else if constexpr (Poly) {
+                  st.rprod[k8 - kb + q] = pi[3] * pj[3];
+                }
+              }
+              const index_t l = k8 - kb;
+              transpose_rows8(d, {st.dx + l, st.dy + l, st.dz + l, st.rsum + l, st.ux + l, st.uy + l,
+                                  st.uz + l, st.b + l});
+              if constexpr (kFriction) {
+                transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
+                transpose_rows(a[4], a[5], a[6], a[7], st.ax + l + 4, st.ay + l + 4, st.az + l + 4,
+                               st.rprod + l + 4);
+              }
+            };
             if (inside) {
+              if constexpr (kWideRows)
+                for (; kr + 8 <= ke; kr += 8) stage_rows8(kr);
               for (; kr + 4 <= ke; kr += 4) stage_rows(kr);
             } else {
               for (; kr + 4 <= ke; kr += 4) {

@@ -80,8 +80,9 @@ bool set_force_isa(ForceIsa isa);        // false (and nothing changes) when it 
 
 // The vector instances' rings of packed grain rows (PairView::pack): kPackRowsPerThread rows of
 // kPackWidth reals per thread. The host sizes the buffer with pack_reals and hands the kernel
-// pack_aligned of it (64-byte aligned, so no row straddles more cache lines than it must).
-inline constexpr index_t kPackWidth = 12;
+// pack_aligned of it (64-byte aligned, so no row straddles more cache lines than it must). In float
+// a row is 16 reals, one line, so its first eight load as one aligned 256-bit vector (forces.cpp).
+inline constexpr index_t kPackWidth = sizeof(real) == 4 ? 16 : 12;
 inline constexpr index_t kPackRowsPerThread = 2048;
 inline std::size_t pack_reals(int threads) {
   return static_cast<std::size_t>(kPackWidth) * kPackRowsPerThread * static_cast<std::size_t>(threads) +

@@ -3,11 +3,13 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
 #include <string>
+#include <vector>
 
 #include "test_support.hpp"
 
@@ -134,6 +136,49 @@ TEST(LiggghtsCompare, PeerSkinOfItsOwn) {
     EXPECT_EQ(e.rc, 2) << bad << ": " << e.out;
     EXPECT_NE(e.out.find("--liggghts-skin"), std::string::npos) << e.out;
     EXPECT_NE(e.out.find("must be a finite length > 0"), std::string::npos) << e.out;
+    EXPECT_FALSE(fs::exists(none.path / "in.bench"));
+  }
+}
+
+// Timings repeated in interleaved rounds: one entry a round, alternating which code goes first,
+// and the median of their ratios; a count below one fails before anything runs.
+TEST(LiggghtsCompare, RoundsInterleaveTheSettledTimings) {
+  std::string why;
+  if (!peer_available(why)) GTEST_SKIP() << why;
+  TempDir dir("tapdem_lcmp");
+  const auto r = run_shell(compare(dir, "--grains 300 --steps 50 --np 1 --no-pour --rounds 3"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  const std::string& j = r.out;
+  const std::size_t at = j.find("\"rounds\":"), end = j.find(']', at);
+  ASSERT_NE(at, std::string::npos) << j;
+  const std::string list = j.substr(at, end - at);
+  std::vector<double> ratios;
+  std::vector<std::string> first;
+  for (std::size_t p = list.find('{'); p != std::string::npos; p = list.find('{', p + 1)) {
+    const std::string entry = list.substr(p, list.find('}', p) - p);
+    const double t = number_after(entry, {"tapdem"}), l = number_after(entry, {"liggghts"});
+    ratios.push_back(number_after(entry, {"ratio"}));
+    EXPECT_GT(t, 0) << entry;
+    EXPECT_GT(l, 0) << entry;
+    EXPECT_NEAR(ratios.back(), t / l, 1e-9 * ratios.back()) << entry;
+    const std::size_t q = entry.find("\"first\": \"") + 10;
+    first.push_back(entry.substr(q, entry.find('"', q) - q));
+  }
+  ASSERT_EQ(ratios.size(), 3u) << list;
+  EXPECT_EQ(first, (std::vector<std::string>{"tapdem", "liggghts", "tapdem"}));
+  // The first round is the run's own steady timing.
+  EXPECT_EQ(ratios[0], number_after(j, {"steady", "ratio_tapdem_over_liggghts"}));
+  std::vector<double> sorted = ratios;
+  std::sort(sorted.begin(), sorted.end());
+  EXPECT_DOUBLE_EQ(number_after(j, {"steady", "ratio_median"}), sorted[1]);
+  std::printf("3 rounds: ratios %.3g, %.3g, %.3g, median %.3g\n", ratios[0], ratios[1], ratios[2], sorted[1]);
+  for (const char* bad : {"0", "-2"}) {
+    TempDir none("tapdem_lcmp_bad");
+    const auto e = run_shell("'" + std::string(TAPDEM_SOURCE_DIR) + "/tools/liggghts-compare' '" +
+                             std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml' --tapdem '" + TAPDEM_BINARY +
+                             "' --out '" + none.str() + "' --rounds=" + bad + " 2>&1");
+    EXPECT_EQ(e.rc, 2) << bad << ": " << e.out;
+    EXPECT_NE(e.out.find("--rounds = " + std::string(bad) + ": must be >= 1"), std::string::npos) << e.out;
     EXPECT_FALSE(fs::exists(none.path / "in.bench"));
   }
 }

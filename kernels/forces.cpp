@@ -311,12 +311,13 @@ inline Row8 load_row8(const real* p) {
 }
 inline void store_row8(real* p, Row8 r) { __builtin_memcpy(p, &r, sizeof r); }
 
-// Rows r[0..7] to columns: o[c] receives (r[0][c], ..., r[7][c]).
+// Rows r[0..7] to columns: o[c] receives (r[0][c], ..., r[7][c]). A template, so that only the
+// float instances, which call it, compile it.
+template <class T = real>
 inline void transpose_rows8(const Row8 (&r)[8], real* const (&o)[8]) {
-  constexpr bool kDouble = sizeof(real) == 8;
-  // Double: [a0 b0 a2 b2 ...] and [a1 b1 a3 b3 ...]; float: [a0 b0 a1 b1 | a4 b4 a5 b5] and the rest.
-  constexpr Row8Index kLo = kDouble ? Row8Index{0, 8, 2, 10, 4, 12, 6, 14} : Row8Index{0, 8, 1, 9, 4, 12, 5, 13};
-  constexpr Row8Index kHi = kDouble ? Row8Index{1, 9, 3, 11, 5, 13, 7, 15} : Row8Index{2, 10, 3, 11, 6, 14, 7, 15};
+  static_assert(sizeof(T) == 4, "the interleaves below are float's");
+  // [a0 b0 a1 b1 | a4 b4 a5 b5] and [a2 b2 a3 b3 | a6 b6 a7 b7].
+  constexpr Row8Index kLo = {0, 8, 1, 9, 4, 12, 5, 13}, kHi = {2, 10, 3, 11, 6, 14, 7, 15};
   constexpr Row8Index kPairLo = {0, 1, 8, 9, 4, 5, 12, 13}, kPairHi = {2, 3, 10, 11, 6, 7, 14, 15};
   constexpr Row8Index kHalfLo = {0, 1, 2, 3, 8, 9, 10, 11}, kHalfHi = {4, 5, 6, 7, 12, 13, 14, 15};
   Row8 t[8], u[8];
@@ -331,11 +332,10 @@ inline void transpose_rows8(const Row8 (&r)[8], real* const (&o)[8]) {
     u[b + 2] = __builtin_shuffle(t[b + 1], t[b + 3], kPairLo);
     u[b + 3] = __builtin_shuffle(t[b + 1], t[b + 3], kPairHi);
   }
-  // u[m] holds columns c and c + 4 of rows 0-3 (u[4 + m] of rows 4-7), with c per width.
-  constexpr int kCol[4] = {0, kDouble ? 2 : 1, kDouble ? 1 : 2, 3};
+  // u[m] holds columns m and m + 4 of rows 0-3, u[4 + m] those of rows 4-7.
   for (int m = 0; m < 4; ++m) {
-    store_row8(o[kCol[m]], __builtin_shuffle(u[m], u[m + 4], kHalfLo));
-    store_row8(o[kCol[m] + 4], __builtin_shuffle(u[m], u[m + 4], kHalfHi));
+    store_row8(o[m], __builtin_shuffle(u[m], u[m + 4], kHalfLo));
+    store_row8(o[m + 4], __builtin_shuffle(u[m], u[m + 4], kHalfHi));
   }
 }
 #pragma GCC diagnostic pop
@@ -873,7 +873,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                 transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
             };
             // Eight pairs from their rows (kWideRows): [x y z r vx vy vz 1/m] as one row a grain.
-            [[maybe_unused]] auto stage_rows8 = [&](index_t k8) {
+            [[maybe_unused]] auto stage_rows8 = [&](auto k8) {
               const Row8 flip8 = {1, 1, 1, -1, 1, 1, 1, -1};
               Row8 d[8];
               [[maybe_unused]] Row a[8];

@@ -272,12 +272,17 @@ typedef real Row __attribute__((vector_size(4 * sizeof(real))));
 using RowIndexElement = std::conditional_t<sizeof(real) == 8, std::int64_t, std::int32_t>;
 typedef RowIndexElement RowIndex __attribute__((vector_size(4 * sizeof(real))));
 
-inline Row load_row(const real* p) {
-  Row r;
+// A row of V's width from p and to p, at any alignment.
+template <class V = Row>
+inline V load_row(const real* p) {
+  V r;
   __builtin_memcpy(&r, p, sizeof r);
   return r;
 }
-inline void store_row(real* p, Row r) { __builtin_memcpy(p, &r, sizeof r); }
+template <class V>
+inline void store_row(real* p, V r) {
+  __builtin_memcpy(p, &r, sizeof r);
+}
 
 // Rows a, b, c, d to columns: o_k = (a_k, b_k, c_k, d_k). The first interleave is the one each
 // width has as a single instruction: per 128-bit half for double (lanes 0 and 2 of a and b, then
@@ -297,19 +302,12 @@ inline void transpose_rows(Row a, Row b, Row c, Row d, real* o0, real* o1, real*
 
 // Eight pairs' first two rows at once in float, where 8 reals fill a 256-bit register: one
 // 8-wide load a grain for [x y z r vx vy vz 1/m] and an 8 x 8 transpose, instead of two 4-wide
-// loads and two 4 x 4 transposes per four pairs (1.06x on the settled pile; the same in double
+// loads and two 4 x 4 transposes per four pairs (1.01-1.07x on the settled pile; the same in double
 // with 512-bit rows was 0.97-0.99x, docs/performance.md). Each stage's interleave is one
 // instruction at that width: unpacklo/hi per 128-bit lane, a shuffle, then one across halves.
 constexpr bool kWideRows = sizeof(real) == 4;
 typedef real Row8 __attribute__((vector_size(8 * sizeof(real))));
 typedef RowIndexElement Row8Index __attribute__((vector_size(8 * sizeof(real))));
-
-inline Row8 load_row8(const real* p) {
-  Row8 r;
-  __builtin_memcpy(&r, p, sizeof r);
-  return r;
-}
-inline void store_row8(real* p, Row8 r) { __builtin_memcpy(p, &r, sizeof r); }
 
 // Rows r[0..7] to columns: o[c] receives (r[0][c], ..., r[7][c]). A template, so that only the
 // float instances, which call it, compile it.
@@ -334,9 +332,16 @@ inline void transpose_rows8(const Row8 (&r)[8], real* const (&o)[8]) {
   }
   // u[m] holds columns m and m + 4 of rows 0-3, u[4 + m] those of rows 4-7.
   for (int m = 0; m < 4; ++m) {
-    store_row8(o[m], __builtin_shuffle(u[m], u[m + 4], kHalfLo));
-    store_row8(o[m + 4], __builtin_shuffle(u[m], u[m + 4], kHalfHi));
+    store_row(o[m], __builtin_shuffle(u[m], u[m + 4], kHalfLo));
+    store_row(o[m + 4], __builtin_shuffle(u[m], u[m + 4], kHalfHi));
   }
+}
+
+// A pair's third row from its grains' rows: r_i w_i + r_j w_j, and r_i r_j in lane 3 (pair_input's
+// products and sum).
+inline Row friction_row(const real* pi, const real* pj) {
+  const Row ai = load_row(pi + 8), aj = load_row(pj + 8);
+  return __builtin_shuffle(ai + aj, ai * aj, RowIndex{0, 1, 2, 7});
 }
 #pragma GCC diagnostic pop
 
@@ -859,9 +864,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                 d[q] = load_row(pi) - load_row(pj) * flip;
                 u[q] = load_row(pi + 4) - load_row(pj + 4) * flip;
                 if constexpr (kFriction) {
-                  // r_i w_i + r_j w_j, and r_i r_j in lane 3: pair_input's products and sum.
-                  const Row ai = load_row(pi + 8), aj = load_row(pj + 8);
-                  a[q] = __builtin_shuffle(ai + aj, ai * aj, RowIndex{0, 1, 2, 7});
+                  a[q] = friction_row(pi, pj);
                 } else if constexpr (Poly) {
                   st.rprod[k4 - kb + q] = pi[3] * pj[3];
                 }
@@ -873,6 +876,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                 transpose_rows(a[0], a[1], a[2], a[3], st.ax + l, st.ay + l, st.az + l, st.rprod + l);
             };
             // Eight pairs from their rows (kWideRows): [x y z r vx vy vz 1/m] as one row a grain.
+            // Generic, so that the double instances, which never call it, do not compile its body.
             [[maybe_unused]] auto stage_rows8 = [&](auto k8) {
               const Row8 flip8 = {1, 1, 1, -1, 1, 1, 1, -1};
               Row8 d[8];
@@ -880,10 +884,9 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               for (int q = 0; q < 8; ++q) {
                 const real* pi = ring + kPack * (first[k8 + q] & ring_mask);
                 const real* pj = ring + kPack * (second[k8 + q] & ring_mask);
-                d[q] = load_row8(pi) - load_row8(pj) * flip8;
+                d[q] = load_row<Row8>(pi) - load_row<Row8>(pj) * flip8;
                 if constexpr (kFriction) {
-                  const Row ai = load_row(pi + 8), aj = load_row(pj + 8);
-                  a[q] = __builtin_shuffle(ai + aj, ai * aj, RowIndex{0, 1, 2, 7});
+                  a[q] = friction_row(pi, pj);
                 } else if constexpr (Poly) {
                   st.rprod[k8 - kb + q] = pi[3] * pj[3];
                 }

@@ -53,6 +53,12 @@ std::string compare(const TempDir& dir, const std::string& args) {
          "' --json " + args + " 2>/dev/null";
 }
 
+// A call with one bad option (and nothing else that could fail) into an empty work directory.
+tapdem::testing::CommandResult refused(const TempDir& dir, const std::string& option) {
+  return run_shell("'" + std::string(TAPDEM_SOURCE_DIR) + "/tools/liggghts-compare' '" + std::string(TAPDEM_SOURCE_DIR) +
+                   "/scenes/ci.toml' --tapdem '" + TAPDEM_BINARY + "' --out '" + dir.str() + "' " + option + " 2>&1");
+}
+
 // One rank: two ranks on a 300-grain pile spend most of their time communicating.
 TEST(LiggghtsCompare, PourAndSettledPileSideBySide) {
   std::string why;
@@ -130,9 +136,7 @@ TEST(LiggghtsCompare, PeerSkinOfItsOwn) {
   EXPECT_NE(input.find("neighbor 0.0005 bin"), std::string::npos);
   for (const char* bad : {"0", "-1e-4", "nan"}) {
     TempDir none("tapdem_lcmp_bad");
-    const auto e = run_shell("'" + std::string(TAPDEM_SOURCE_DIR) + "/tools/liggghts-compare' '" +
-                             std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml' --tapdem '" + TAPDEM_BINARY +
-                             "' --out '" + none.str() + "' --liggghts-skin=" + bad + " 2>&1");
+    const auto e = refused(none, std::string("--liggghts-skin=") + bad);
     EXPECT_EQ(e.rc, 2) << bad << ": " << e.out;
     EXPECT_NE(e.out.find("--liggghts-skin"), std::string::npos) << e.out;
     EXPECT_NE(e.out.find("must be a finite length > 0"), std::string::npos) << e.out;
@@ -174,9 +178,7 @@ TEST(LiggghtsCompare, RoundsInterleaveTheSettledTimings) {
   std::printf("3 rounds: ratios %.3g, %.3g, %.3g, median %.3g\n", ratios[0], ratios[1], ratios[2], sorted[1]);
   for (const char* bad : {"0", "-2"}) {
     TempDir none("tapdem_lcmp_bad");
-    const auto e = run_shell("'" + std::string(TAPDEM_SOURCE_DIR) + "/tools/liggghts-compare' '" +
-                             std::string(TAPDEM_SOURCE_DIR) + "/scenes/ci.toml' --tapdem '" + TAPDEM_BINARY +
-                             "' --out '" + none.str() + "' --rounds=" + bad + " 2>&1");
+    const auto e = refused(none, std::string("--rounds=") + bad);
     EXPECT_EQ(e.rc, 2) << bad << ": " << e.out;
     EXPECT_NE(e.out.find("--rounds = " + std::string(bad) + ": must be >= 1"), std::string::npos) << e.out;
     EXPECT_FALSE(fs::exists(none.path / "in.bench"));

@@ -13,6 +13,7 @@
 #include <variant>
 #include <vector>
 
+#include "host/checkpoint.hpp"
 #include "test_json.hpp"
 #include "test_support.hpp"
 
@@ -207,6 +208,76 @@ TEST(CliBench, DamagedCacheIsIgnoredAndPouredAgain) {
     EXPECT_EQ(again["pour"]["time_s"].number(), first["pour"]["time_s"].number());
     // ... and the re-poured pile is cached anew.
     EXPECT_TRUE(parse(bench(dir, args))["cached"].boolean());
+  }
+}
+
+// A pile another build poured (--pile): the cache entry of this build's pour is re-keyed as a
+// build of the other precision with other kernels would have keyed it. It is accepted, re-settled
+// here with the pour's criterion (at least `consecutive` checks, far fewer steps than the pour),
+// reported with its source, and not cached; its phi stays the source's to 2e-3 (the re-settling
+// moves grains by far less than a diameter). A key that differs in a scene line (the seed) or a
+// file that is no pile is refused with exit 2, naming --pile, the file and the rule.
+TEST(CliBench, PileOfAnotherBuildIsResettledAndNotCached) {
+  TempDir dir("tapdem_bench");
+  const std::string scene = "'" + kCi + "' --grains 300 --steps 50 --json";
+  const Json own = parse(bench(dir, scene + cache_opt(dir)));
+  const tapdem::Checkpoint c = tapdem::read_checkpoint(own["cache_file"].str());
+  // The cache entry again, with the key's line that starts with `prefix` replaced by `line`
+  // (written to RUNDIR `name` unless that is empty).
+  auto with_line = [&](const std::string& name, const std::string& prefix, const std::string& line) {
+    tapdem::Checkpoint k = c;
+    std::string& key = k.strings.at("key");
+    const auto at = key.find("\n" + prefix);
+    EXPECT_NE(at, std::string::npos) << prefix << " in\n" << key;
+    if (at != std::string::npos) key.replace(at + 1, key.find('\n', at + 1) - at - 1, line);
+    if (!name.empty()) {
+      fs::create_directories(dir.path / name);
+      tapdem::write_checkpoint((dir.path / name).string(), k);
+    }
+    return k;
+  };
+  const bool is_double = own["real"].str() == "double";
+  tapdem::Checkpoint k = with_line("", "sizeof(real) ", is_double ? "sizeof(real) 4" : "sizeof(real) 8");
+  std::string& key = k.strings.at("key");
+  const auto at = key.find("\nnumerics ");
+  ASSERT_NE(at, std::string::npos);
+  key.replace(at + 1, key.find('\n', at + 1) - at - 1, "numerics 12345");
+  fs::create_directories(dir.path / "foreign");
+  tapdem::write_checkpoint((dir.path / "foreign").string(), k);
+  const std::string foreign = tapdem::checkpoint_path((dir.path / "foreign").string(), 0);
+
+  const fs::path cache2 = dir.path / "cache2";
+  const Json j = parse(bench(dir, scene + " --pile '" + foreign + "' --cache '" + cache2.string() + "'"));
+  EXPECT_EQ(j["pile_from"]["file"].str(), foreign);
+  EXPECT_EQ(j["pile_from"]["real"].str(), is_double ? "float" : "double");
+  EXPECT_EQ(j["pile_from"]["pour"]["steps"].number(), own["pour"]["steps"].number());
+  EXPECT_FALSE(j["cached"].boolean());
+  EXPECT_TRUE(j["pour"]["settled"].boolean());
+  const double check_steps = std::round(j["pour"]["settle"]["check_interval"].number() / j["dt"].number());
+  EXPECT_GE(j["pour"]["steps"].number(), j["pour"]["settle"]["consecutive"].number() * check_steps - 1);
+  EXPECT_LT(j["pour"]["steps"].number(), 0.2 * own["pour"]["steps"].number());
+  EXPECT_NEAR(j["phi_after_pour"].number(), own["phi_after_pour"].number(), 2e-3);
+  EXPECT_FALSE(fs::exists(cache2) && !fs::is_empty(cache2)) << "a --pile run cached something";
+  std::printf("re-settled in %g steps (the pour took %g); phi %.6f against %.6f\n", j["pour"]["steps"].number(),
+              own["pour"]["steps"].number(), j["phi_after_pour"].number(), own["phi_after_pour"].number());
+
+  const std::string& own_key = c.strings.at("key");
+  const auto s0 = own_key.find("\nseed ") + 1;
+  const std::string seed = own_key.substr(s0, own_key.find('\n', s0) - s0);
+  with_line("other-seed", "seed ", seed + "1");
+  const std::string other = tapdem::checkpoint_path((dir.path / "other-seed").string(), 0);
+  const std::string none = (dir.path / "none.h5").string();
+  struct Case {
+    std::string file, expect;
+  };
+  for (const Case& e : std::vector<Case>{
+           {other, "--pile = " + other + ": was poured for another scene or seed: its key has '" + seed + "1'"},
+           {none, "--pile = " + none + ": no such file"},
+           {kCi, "--pile = " + kCi + ": not a readable tapdem checkpoint"}}) {
+    const Outcome o = bench(dir, scene + " --pile '" + e.file + "'" + cache_opt(dir));
+    EXPECT_EQ(o.rc, 2) << e.file << "\n" << o.err;
+    EXPECT_NE(o.err.find(e.expect), std::string::npos) << o.err;
+    EXPECT_TRUE(o.out.empty());
   }
 }
 

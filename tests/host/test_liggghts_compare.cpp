@@ -185,4 +185,29 @@ TEST(LiggghtsCompare, RoundsInterleaveTheSettledTimings) {
   }
 }
 
+// --pile reaches tapdem: the pile that tapdem's own cache holds, given as another build's, is
+// re-settled and reported as the source (tapdem_pile_from); a --pile that is no file is refused
+// with exit 2 before anything runs.
+TEST(LiggghtsCompare, PileIsPassedToTapdem) {
+  std::string why;
+  if (!peer_available(why)) GTEST_SKIP() << why;
+  TempDir dir("tapdem_lcmp");
+  const auto b = run_shell("'" + std::string(TAPDEM_BINARY) + "' bench '" + std::string(TAPDEM_SOURCE_DIR) +
+                           "/scenes/ci.toml' --grains 300 --steps 10 --set engine.liggghts_tangential=true --json "
+                           "--cache '" + cache_dir() + "' 2>/dev/null");
+  ASSERT_EQ(b.rc, 0) << b.out;
+  const auto at = b.out.find("\"cache_file\": \"");
+  ASSERT_NE(at, std::string::npos) << b.out;
+  const std::string file = b.out.substr(at + 15, b.out.find('"', at + 15) - at - 15);
+  const auto r = run_shell(compare(dir, "--grains 300 --steps 50 --np 1 --no-pour --pile '" + file + "'"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("\"tapdem_pile_from\": {\"file\": \"" + file + "\""), std::string::npos) << r.out;
+  EXPECT_GT(number_after(r.out, {"steady", "ratio_tapdem_over_liggghts"}), 0);
+  TempDir none("tapdem_lcmp_bad");
+  const auto e = refused(none, "--pile '" + none.str() + "/no-pile.h5'");
+  EXPECT_EQ(e.rc, 2) << e.out;
+  EXPECT_NE(e.out.find("--pile = " + none.str() + "/no-pile.h5: no such file"), std::string::npos) << e.out;
+  EXPECT_FALSE(fs::exists(none.path / "in.bench"));
+}
+
 }  // namespace

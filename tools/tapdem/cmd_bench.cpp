@@ -50,7 +50,7 @@ struct Options {
   int threads = 0, piles = 1;
   bool tap = false, json = false, no_cache = false, zero_history = false, independent = false;
   double amplitude = 0;
-  std::string cache, device = "auto", dump_prefix;
+  std::string cache, device = "auto", dump_prefix, pile;
   std::vector<std::string> phi_of;
   CLI::Option *grains_opt = nullptr, *amplitude_opt = nullptr;
 };
@@ -225,6 +225,10 @@ struct Pile {
   bool cached = false;
   std::string cache_file;
   std::uint64_t numerics = 0;  // numerics_fingerprint of this build and scene
+  // --pile: the file the state came from, what its key says of the build that poured it, and its
+  // own pour; `pour` is then this build's re-settling of it.
+  std::string from_file, from_real;
+  SettleResult from_pour;
 };
 
 // An engine of the pile's shape (same grains, same kernel instance), to restore the cached state into.
@@ -285,11 +289,86 @@ void store_cached(const std::string& key, Pile& p) {
   fs::remove_all(tmp, ec);
 }
 
+// The key's lines that name the build rather than the scene and seed: what --pile may differ in.
+bool build_line(const std::string& line) {
+  for (const char* p : {"tapdem ", "sizeof(real) ", "numerics ", "device "})
+    if (line.rfind(p, 0) == 0) return true;
+  return false;
+}
+
+std::vector<std::string> scene_lines(const std::string& key) {
+  std::vector<std::string> out;
+  std::istringstream in(key);
+  for (std::string line; std::getline(in, line);)
+    if (!build_line(line)) out.push_back(line);
+  return out;
+}
+
+// --pile FILE: a pile another build poured (another precision, kernel or version) of this very
+// scene and seed, re-settled here under this build's arithmetic with the pour's criterion, so that
+// builds whose pours take hours can be timed on one pile. Nothing is cached: the re-settling is
+// short next to the pour it stands in for.
+Pile pile_from_file(const Scene& scene, const Options& o, std::uint64_t seed, const std::string& key) {
+  const std::string what = "--pile = " + o.pile + ": ";
+  std::error_code ec;
+  if (!fs::is_regular_file(o.pile, ec)) throw InputError(what + "no such file (must be a pile from a bench pour cache)");
+  Checkpoint c;
+  try {
+    c = read_checkpoint(o.pile);
+  } catch (const std::exception& e) {
+    throw InputError(what + "not a readable tapdem checkpoint (" + e.what() + ")");
+  }
+  const auto k = c.strings.find("key");
+  const auto r = c.reals.find("pour");
+  const auto i = c.ints.find("pour");
+  if (k == c.strings.end() || r == c.reals.end() || i == c.ints.end() || r->second.size() != 4 || i->second.size() != 2)
+    throw InputError(what + "must be a pile from a bench pour cache (a pile-*.h5 with a key and a pour record)");
+  const auto want = scene_lines(key), have = scene_lines(k->second);
+  for (std::size_t l = 0; l < std::max(want.size(), have.size()); ++l) {
+    const std::string a = l < want.size() ? want[l] : "(none)", b = l < have.size() ? have[l] : "(none)";
+    if (a != b)
+      throw InputError(what + "was poured for another scene or seed: its key has '" + b + "' where this one has '" +
+                       a + "' (only the build may differ: precision, kernels, version, device)");
+  }
+  Pile p;
+  p.from_file = o.pile;
+  {
+    std::istringstream in(k->second);
+    for (std::string line; std::getline(in, line);)
+      if (line.rfind("sizeof(real) ", 0) == 0) p.from_real = line.substr(13) == "4" ? "float" : "double";
+  }
+  p.from_pour.time = r->second[0];
+  p.from_pour.ke_trans = r->second[1];
+  p.from_pour.ke_rot = r->second[2];
+  p.from_pour.settled = i->second[0] != 0;
+  p.from_pour.steps = i->second[1];
+  p.sys = placeholder(scene, seed);
+  try {
+    p.sys->restore(c.engine);
+  } catch (const std::exception& e) {
+    throw InputError(what + "does not fit this scene's engine (" + e.what() + ")");
+  }
+  const auto t0 = Clock::now();
+  p.pour = settle_pile(*p.sys, scene, scene.pour_settle, false, 0, {});
+  p.pour_wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+  if (!p.pour.settled)
+    std::cerr << "tapdem bench: warning: the pile of --pile did not settle again within pour.settle.max_time = "
+              << format_value(scene.pour_settle.max_time) << " s (translational KE " << format_value(p.pour.ke_trans)
+              << " J)\n";
+  return p;
+}
+
 Pile prepare_pile(const Scene& scene, const Options& o) {
   const std::uint64_t seed = derive_seed(scene.seed, 0);
   Pile p;
   p.numerics = numerics_fingerprint(scene, seed);
   const std::string key = cache_key(scene, seed, p.numerics);
+  if (!o.pile.empty()) {
+    const std::uint64_t numerics = p.numerics;
+    p = pile_from_file(scene, o, seed, key);
+    p.numerics = numerics;
+    return p;
+  }
   if (!o.no_cache) {
     const std::string dir = o.cache.empty() ? default_cache_dir() : o.cache;
     p.cache_file = (fs::path(dir) / ("pile-" + hex16(fnv1a(key)) + ".h5")).string();
@@ -654,6 +733,11 @@ int bench(const Options& o) {
     j += ", \"cached\": " + std::string(pile.cached ? "true" : "false");
     j += ", \"cache_file\": " + (pile.cache_file.empty() ? std::string("null") : json_string(pile.cache_file));
     j += ", \"numerics_fingerprint\": " + json_string(hex16(pile.numerics));
+    if (!pile.from_file.empty())
+      j += ", \"pile_from\": {\"file\": " + json_string(pile.from_file) + ", \"real\": " +
+           json_string(pile.from_real) + ", \"pour\": {\"settled\": " +
+           std::string(pile.from_pour.settled ? "true" : "false") + ", \"time_s\": " +
+           json_number(pile.from_pour.time) + ", \"steps\": " + std::to_string(pile.from_pour.steps) + "}}";
     j += ", \"pour\": {\"settled\": " + std::string(pile.pour.settled ? "true" : "false") +
          ", \"time_s\": " + json_number(pile.pour.time) + ", \"steps\": " + std::to_string(pile.pour.steps) +
          ", \"wall_s\": " + json_number(pile.pour_wall_s) + ", \"ke_trans_J\": " + json_number(pile.pour.ke_trans) +
@@ -686,7 +770,7 @@ int bench(const Options& o) {
               scene.name.c_str(), static_cast<long long>(n), real_name, device ? "GPU" : "host",
               device ? "device" : force_isa_name(force_isa()), threads, threads_used);
   std::printf("pile: %s, poured in %.4g s simulated (%lld steps, %.3g s wall), bulk phi %.5f over %d grains\n",
-              pile.cached ? "cached" : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
+              pile.cached ? "cached" : !pile.from_file.empty() ? ("re-settled from " + pile.from_file).c_str() : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
               pile.pour_wall_s, phi_pour.phi, phi_pour.grains);
   std::printf("dt %.6g s%s, skin %.6g m, memory %.0f B/grain (engine buffers), RSS growth %.0f B/grain\n", sys->dt(),
               dt_lowered ? " (lowered for --amplitude)" : "", skin, mem, rss);
@@ -726,6 +810,9 @@ tapdem::cli::Registration reg(
       sub.add_flag("--json", o->json, "print one JSON object instead of the table");
       sub.add_option("--cache", o->cache, "pour cache directory (default $XDG_CACHE_HOME/tapdem or ~/.cache/tapdem)");
       sub.add_flag("--no-cache", o->no_cache, "pour afresh and store nothing");
+      sub.add_option("--pile", o->pile,
+                     "start from this pile of the same scene and seed, poured by another build (a pile-*.h5 of its "
+                     "pour cache), re-settled here under this build's arithmetic; nothing is cached");
       sub.add_option("--device", o->device, "auto: the GPU when the build and machine have one; host: never")
           ->capture_default_str();
       sub.add_option("--dump-prefix", o->dump_prefix,

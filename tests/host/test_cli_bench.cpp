@@ -211,40 +211,48 @@ TEST(CliBench, DamagedCacheIsIgnoredAndPouredAgain) {
   }
 }
 
-// A pile another build poured (--pile): the cache entry of this build's pour is re-keyed as a
-// build of the other precision with other kernels would have keyed it. It is accepted, re-settled
-// here with the pour's criterion (at least `consecutive` checks, far fewer steps than the pour),
-// reported with its source, and not cached; its phi stays the source's to 2e-3 (the re-settling
-// moves grains by far less than a diameter). A key that differs in a scene line (the seed) or a
-// file that is no pile is refused with exit 2, naming --pile, the file and the rule.
+// A pile another build poured (--pile): the cache entry of this build's pour, re-keyed as a build
+// of another version, precision, kernel fingerprint and device would have keyed it (its values
+// rounded to float when this build is double, as a float build stores them). It is accepted,
+// re-settled here with the pour's criterion (at least `consecutive` checks, far fewer steps than
+// the pour), reported with its source, and not cached; its phi stays the source's to 2e-3 (the
+// re-settling moves grains by far less than a diameter). A key that differs in a scene line (the
+// seed), a path that is no file or an empty one, or a file that is no pile is refused with exit 2,
+// naming --pile, the value and the rule.
 TEST(CliBench, PileOfAnotherBuildIsResettledAndNotCached) {
   TempDir dir("tapdem_bench");
   const std::string scene = "'" + kCi + "' --grains 300 --steps 50 --json";
   const Json own = parse(bench(dir, scene + cache_opt(dir)));
   const tapdem::Checkpoint c = tapdem::read_checkpoint(own["cache_file"].str());
-  // The cache entry again, with the key's line that starts with `prefix` replaced by `line`
-  // (written to RUNDIR `name` unless that is empty).
-  auto with_line = [&](const std::string& name, const std::string& prefix, const std::string& line) {
+  const std::string& own_key = c.strings.at("key");
+  // The cache entry as RUNDIR `name`, with each key line that starts with a prefix replaced.
+  auto rekeyed = [&](const std::string& name, const std::vector<std::pair<std::string, std::string>>& lines,
+                     bool to_float) {
     tapdem::Checkpoint k = c;
     std::string& key = k.strings.at("key");
-    const auto at = key.find("\n" + prefix);
-    EXPECT_NE(at, std::string::npos) << prefix << " in\n" << key;
-    if (at != std::string::npos) key.replace(at + 1, key.find('\n', at + 1) - at - 1, line);
-    if (!name.empty()) {
-      fs::create_directories(dir.path / name);
-      tapdem::write_checkpoint((dir.path / name).string(), k);
+    for (const auto& [prefix, line] : lines) {
+      const auto at = key.find("\n" + prefix);
+      EXPECT_NE(at, std::string::npos) << prefix << " in\n" << key;
+      if (at != std::string::npos) key.replace(at + 1, key.find('\n', at + 1) - at - 1, line);
     }
-    return k;
+    // A float build's pile holds float values: the double build reads those back.
+    if (to_float)
+      for (auto& [what, v] : k.engine.reals)
+        for (double& value : v) value = static_cast<float>(value);
+    fs::create_directories(dir.path / name);
+    tapdem::write_checkpoint((dir.path / name).string(), k);
+    return tapdem::checkpoint_path((dir.path / name).string(), 0);
   };
   const bool is_double = own["real"].str() == "double";
-  tapdem::Checkpoint k = with_line("", "sizeof(real) ", is_double ? "sizeof(real) 4" : "sizeof(real) 8");
-  std::string& key = k.strings.at("key");
-  const auto at = key.find("\nnumerics ");
-  ASSERT_NE(at, std::string::npos);
-  key.replace(at + 1, key.find('\n', at + 1) - at - 1, "numerics 12345");
-  fs::create_directories(dir.path / "foreign");
-  tapdem::write_checkpoint((dir.path / "foreign").string(), k);
-  const std::string foreign = tapdem::checkpoint_path((dir.path / "foreign").string(), 0);
+  const bool on_device = own_key.find("\nuse_device = true\n") != std::string::npos;
+  const std::string foreign =
+      rekeyed("foreign",
+              {{"tapdem ", "tapdem 0.0.0-other"},
+               {"sizeof(real) ", is_double ? "sizeof(real) 4" : "sizeof(real) 8"},
+               {"numerics ", "numerics 12345"},
+               {"device ", "device gpu"},
+               {"use_device = ", on_device ? "use_device = false" : "use_device = true"}},
+              is_double);
 
   const fs::path cache2 = dir.path / "cache2";
   const Json j = parse(bench(dir, scene + " --pile '" + foreign + "' --cache '" + cache2.string() + "'"));
@@ -261,18 +269,19 @@ TEST(CliBench, PileOfAnotherBuildIsResettledAndNotCached) {
   std::printf("re-settled in %g steps (the pour took %g); phi %.6f against %.6f\n", j["pour"]["steps"].number(),
               own["pour"]["steps"].number(), j["phi_after_pour"].number(), own["phi_after_pour"].number());
 
-  const std::string& own_key = c.strings.at("key");
-  const auto s0 = own_key.find("\nseed ") + 1;
-  const std::string seed = own_key.substr(s0, own_key.find('\n', s0) - s0);
-  with_line("other-seed", "seed ", seed + "1");
-  const std::string other = tapdem::checkpoint_path((dir.path / "other-seed").string(), 0);
+  const auto s0 = own_key.find("\nseed ");
+  ASSERT_NE(s0, std::string::npos) << own_key;
+  const std::string seed = own_key.substr(s0 + 1, own_key.find('\n', s0 + 1) - s0 - 1);
+  const std::string other = rekeyed("other-seed", {{"seed ", seed + "1"}}, false);
   const std::string none = (dir.path / "none.h5").string();
   struct Case {
     std::string file, expect;
   };
   for (const Case& e : std::vector<Case>{
            {other, "--pile = " + other + ": was poured for another scene or seed: its key has '" + seed + "1'"},
-           {none, "--pile = " + none + ": no such file"},
+           {none, "--pile = " + none + ": no such regular file"},
+           {dir.path.string(), "--pile = " + dir.path.string() + ": no such regular file"},
+           {"", "--pile = '': must be a pile-*.h5 of a tapdem bench pour cache"},
            {kCi, "--pile = " + kCi + ": not a readable tapdem checkpoint"}}) {
     const Outcome o = bench(dir, scene + " --pile '" + e.file + "'" + cache_opt(dir));
     EXPECT_EQ(o.rc, 2) << e.file << "\n" << o.err;

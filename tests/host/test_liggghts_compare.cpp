@@ -186,8 +186,9 @@ TEST(LiggghtsCompare, RoundsInterleaveTheSettledTimings) {
 }
 
 // --pile reaches tapdem: the pile that tapdem's own cache holds, given as another build's, is
-// re-settled and reported as the source (tapdem_pile_from); a --pile that is no file is refused
-// with exit 2 before anything runs.
+// re-settled and reported as the source (tapdem_pile_from); a --pile that is no file, or one
+// without --no-pour (whose pour comparison would set another build's pour against LIGGGHTS's), is
+// refused with exit 2 before anything runs.
 TEST(LiggghtsCompare, PileIsPassedToTapdem) {
   std::string why;
   if (!peer_available(why)) GTEST_SKIP() << why;
@@ -204,10 +205,18 @@ TEST(LiggghtsCompare, PileIsPassedToTapdem) {
   EXPECT_NE(r.out.find("\"tapdem_pile_from\": {\"file\": \"" + file + "\""), std::string::npos) << r.out;
   EXPECT_GT(number_after(r.out, {"steady", "ratio_tapdem_over_liggghts"}), 0);
   TempDir none("tapdem_lcmp_bad");
-  const auto e = refused(none, "--pile '" + none.str() + "/no-pile.h5'");
-  EXPECT_EQ(e.rc, 2) << e.out;
-  EXPECT_NE(e.out.find("--pile = " + none.str() + "/no-pile.h5: no such file"), std::string::npos) << e.out;
-  EXPECT_FALSE(fs::exists(none.path / "in.bench"));
+  struct Case {
+    std::string args, expect;
+  };
+  for (const Case& c : std::vector<Case>{
+           {"--no-pour --pile '" + none.str() + "/no-pile.h5'",
+            "--pile = " + none.str() + "/no-pile.h5: no such regular file"},
+           {"--pile '" + file + "'", "--pile = " + file + ": needs --no-pour"}}) {
+    const auto e = refused(none, c.args);
+    EXPECT_EQ(e.rc, 2) << c.args << ": " << e.out;
+    EXPECT_NE(e.out.find(c.expect), std::string::npos) << e.out;
+    EXPECT_FALSE(fs::exists(none.path / "in.bench"));
+  }
 }
 
 }  // namespace

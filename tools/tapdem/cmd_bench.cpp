@@ -52,7 +52,7 @@ struct Options {
   double amplitude = 0;
   std::string cache, device = "auto", dump_prefix, pile;
   std::vector<std::string> phi_of;
-  CLI::Option *grains_opt = nullptr, *amplitude_opt = nullptr;
+  CLI::Option *grains_opt = nullptr, *amplitude_opt = nullptr, *pile_opt = nullptr;
 };
 
 std::string json_number(double v) {
@@ -289,9 +289,13 @@ void store_cached(const std::string& key, Pile& p) {
   fs::remove_all(tmp, ec);
 }
 
+// What --pile must name; the same words in tools/liggghts-compare.
+constexpr const char* kPileRule = "must be a pile-*.h5 of a tapdem bench pour cache";
+
 // The key's lines that name the build rather than the scene and seed: what --pile may differ in.
 bool build_line(const std::string& line) {
-  for (const char* p : {"tapdem ", "sizeof(real) ", "numerics ", "device "})
+  // use_device: the scene's [engine] line that --device host sets (load), as "device" says where it ran.
+  for (const char* p : {"tapdem ", "sizeof(real) ", "numerics ", "device ", "use_device = "})
     if (line.rfind(p, 0) == 0) return true;
   return false;
 }
@@ -311,7 +315,7 @@ std::vector<std::string> scene_lines(const std::string& key) {
 Pile pile_from_file(const Scene& scene, const Options& o, std::uint64_t seed, const std::string& key) {
   const std::string what = "--pile = " + o.pile + ": ";
   std::error_code ec;
-  if (!fs::is_regular_file(o.pile, ec)) throw InputError(what + "no such file (must be a pile from a bench pour cache)");
+  if (!fs::is_regular_file(o.pile, ec)) throw InputError(what + "no such regular file (" + kPileRule + ")");
   Checkpoint c;
   try {
     c = read_checkpoint(o.pile);
@@ -322,7 +326,7 @@ Pile pile_from_file(const Scene& scene, const Options& o, std::uint64_t seed, co
   const auto r = c.reals.find("pour");
   const auto i = c.ints.find("pour");
   if (k == c.strings.end() || r == c.reals.end() || i == c.ints.end() || r->second.size() != 4 || i->second.size() != 2)
-    throw InputError(what + "must be a pile from a bench pour cache (a pile-*.h5 with a key and a pour record)");
+    throw InputError(what + "holds no key and pour record (" + kPileRule + ")");
   const auto want = scene_lines(key), have = scene_lines(k->second);
   for (std::size_t l = 0; l < std::max(want.size(), have.size()); ++l) {
     const std::string a = l < want.size() ? want[l] : "(none)", b = l < have.size() ? have[l] : "(none)";
@@ -363,11 +367,10 @@ Pile prepare_pile(const Scene& scene, const Options& o) {
   Pile p;
   p.numerics = numerics_fingerprint(scene, seed);
   const std::string key = cache_key(scene, seed, p.numerics);
-  if (!o.pile.empty()) {
-    const std::uint64_t numerics = p.numerics;
-    p = pile_from_file(scene, o, seed, key);
-    p.numerics = numerics;
-    return p;
+  if (o.pile_opt->count() > 0) {
+    Pile from = pile_from_file(scene, o, seed, key);
+    from.numerics = p.numerics;
+    return from;
   }
   if (!o.no_cache) {
     const std::string dir = o.cache.empty() ? default_cache_dir() : o.cache;
@@ -478,6 +481,8 @@ void check_options(const Options& o) {
                      ": needs --piles >= 2 (the engines to step side by side)");
   if (o.independent && o.tap)
     throw InputError("--independent with --tap: only the settled steps are timed that way; drop one of the two");
+  if (o.pile_opt->count() > 0 && o.pile.empty())
+    throw InputError("--pile = '': " + std::string(kPileRule));
   if (o.warmup < 0) throw InputError("--warmup = " + std::to_string(o.warmup) + ": must be >= 0 (untimed steps)");
   if (o.threads < 0) throw InputError("--threads = " + std::to_string(o.threads) + ": must be >= 0 (0: all cores)");
   if (o.device != "auto" && o.device != "host")
@@ -769,9 +774,16 @@ int bench(const Options& o) {
   std::printf("tapdem bench: scene %s, %lld grains, %s, %s (force loop: %s), %d thread(s) (%d used by the engine)\n",
               scene.name.c_str(), static_cast<long long>(n), real_name, device ? "GPU" : "host",
               device ? "device" : force_isa_name(force_isa()), threads, threads_used);
-  std::printf("pile: %s, poured in %.4g s simulated (%lld steps, %.3g s wall), bulk phi %.5f over %d grains\n",
-              pile.cached ? "cached" : !pile.from_file.empty() ? ("re-settled from " + pile.from_file).c_str() : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
-              pile.pour_wall_s, phi_pour.phi, phi_pour.grains);
+  if (!pile.from_file.empty())
+    std::printf("pile: %s (a %s build's pour, %lld steps), settled again in %.4g s (%lld steps, %.3g s wall), "
+                "bulk phi %.5f over %d grains\n",
+                pile.from_file.c_str(), pile.from_real.c_str(), static_cast<long long>(pile.from_pour.steps),
+                pile.pour.time, static_cast<long long>(pile.pour.steps), pile.pour_wall_s, phi_pour.phi,
+                phi_pour.grains);
+  else
+    std::printf("pile: %s, poured in %.4g s simulated (%lld steps, %.3g s wall), bulk phi %.5f over %d grains\n",
+                pile.cached ? "cached" : "fresh pour", pile.pour.time, static_cast<long long>(pile.pour.steps),
+                pile.pour_wall_s, phi_pour.phi, phi_pour.grains);
   std::printf("dt %.6g s%s, skin %.6g m, memory %.0f B/grain (engine buffers), RSS growth %.0f B/grain\n", sys->dt(),
               dt_lowered ? " (lowered for --amplitude)" : "", skin, mem, rss);
   std::printf("%-28s %10s %10s %16s %10s\n", "segment", "steps", "wall/s", "particle-steps/s", "rebuilds");
@@ -810,9 +822,10 @@ tapdem::cli::Registration reg(
       sub.add_flag("--json", o->json, "print one JSON object instead of the table");
       sub.add_option("--cache", o->cache, "pour cache directory (default $XDG_CACHE_HOME/tapdem or ~/.cache/tapdem)");
       sub.add_flag("--no-cache", o->no_cache, "pour afresh and store nothing");
-      sub.add_option("--pile", o->pile,
+      o->pile_opt = sub.add_option("--pile", o->pile,
                      "start from this pile of the same scene and seed, poured by another build (a pile-*.h5 of its "
-                     "pour cache), re-settled here under this build's arithmetic; nothing is cached");
+                     "pour cache), re-settled here under this build's arithmetic; nothing is cached, so --cache "
+                     "and --no-cache have no effect");
       sub.add_option("--device", o->device, "auto: the GPU when the build and machine have one; host: never")
           ->capture_default_str();
       sub.add_option("--dump-prefix", o->dump_prefix,

@@ -158,6 +158,13 @@ System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cf
     x_[i] = static_cast<real>(g.x[i]);
     y_[i] = static_cast<real>(g.y[i]);
     z_[i] = static_cast<real>(g.z[i]);
+    if constexpr (kKeepRemainders) {
+      // What the float position could not hold: a double pile (a pour from another build, a
+      // batch's solos) goes on from its exact positions.
+      xr_[i] = static_cast<real>(g.x[i] - static_cast<double>(x_[i]));
+      yr_[i] = static_cast<real>(g.y[i] - static_cast<double>(y_[i]));
+      zr_[i] = static_cast<real>(g.z[i] - static_cast<double>(z_[i]));
+    }
     vx_[i] = static_cast<real>(opt(g.vx, i));
     vy_[i] = static_cast<real>(opt(g.vy, i));
     vz_[i] = static_cast<real>(opt(g.vz, i));
@@ -198,6 +205,18 @@ void System::for_each_grain_buffer(F&& f) {
   for (auto* v : {&x_, &y_, &z_, &vx_, &vy_, &vz_, &wx_, &wy_, &wz_, &fx_, &fy_, &fz_, &tx_,
                   &ty_, &tz_, &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &fwall_z_})
     f(*v);
+  if constexpr (kKeepRemainders)
+    for (auto* v : {&xr_, &yr_, &zr_}) f(*v);
+}
+
+std::vector<double> System::exact_position(int axis) const {
+  const std::vector<real>& v = axis == 0 ? x_ : axis == 1 ? y_ : z_;
+  std::vector<double> out(v.begin(), v.begin() + n_);
+  if constexpr (kKeepRemainders) {
+    const std::vector<real>& r = axis == 0 ? xr_ : axis == 1 ? yr_ : zr_;
+    for (index_t i = 0; i < n_; ++i) out[i] += static_cast<double>(r[i]);
+  }
+  return out;
 }
 
 void System::allocate() {
@@ -317,8 +336,8 @@ std::size_t System::buffer_bytes() const {
   std::size_t b = 0;
   auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
   for (const auto* v : {&x_, &y_, &z_, &vx_, &vy_, &vz_, &wx_, &wy_, &wz_, &fx_, &fy_, &fz_, &tx_, &ty_, &tz_,
-                        &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &wall_xi_x_, &wall_xi_y_,
-                        &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_,
+                        &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &xr_, &yr_, &zr_,
+                        &wall_xi_x_, &wall_xi_y_, &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_,
                         &pair_cy_, &pair_cz_, &pair_xi_x_, &pair_xi_y_, &pair_xi_z_, &pack_})
     add(*v);
   for (const auto* v : {&id_, &label_, &pile_, &order_, &cell_key_, &cell_count_, &cell_start_, &cell_sorted_,
@@ -360,7 +379,7 @@ std::unique_ptr<System> System::batch(const std::vector<System*>& solos) {
     s->sync_to_host();
     GrainSet g;
     auto put = [&](std::vector<double>& d, const std::vector<real>& v) { d.assign(v.begin(), v.end()); };
-    put(g.x, s->x_); put(g.y, s->y_); put(g.z, s->z_); put(g.radius, s->radius_);
+    g.x = s->exact_position(0); g.y = s->exact_position(1); g.z = s->exact_position(2); put(g.radius, s->radius_);
     put(g.vx, s->vx_); put(g.vy, s->vy_); put(g.vz, s->vz_);
     put(g.wx, s->wx_); put(g.wy, s->wy_); put(g.wz, s->wz_);
     g.id.assign(s->id_.begin(), s->id_.end());
@@ -405,7 +424,12 @@ std::unique_ptr<System> System::extract(int pile) {
     d.resize(static_cast<std::size_t>(per));
     for (index_t k = 0; k < per; ++k) d[k] = v[order_[first + k]];
   };
-  take(g.x, x_); take(g.y, y_); take(g.z, z_); take(g.radius, radius_);
+  const std::vector<double> ex = exact_position(0), ey = exact_position(1), ez = exact_position(2);
+  auto take_exact = [&](std::vector<double>& d, const std::vector<double>& v) {
+    d.resize(static_cast<std::size_t>(per));
+    for (index_t k = 0; k < per; ++k) d[k] = v[order_[first + k]];
+  };
+  take_exact(g.x, ex); take_exact(g.y, ey); take_exact(g.z, ez); take(g.radius, radius_);
   take(g.vx, vx_); take(g.vy, vy_); take(g.vz, vz_);
   take(g.wx, wx_); take(g.wy, wy_); take(g.wz, wz_);
   EngineConfig cfg = cfg_;
@@ -490,6 +514,9 @@ ParticleView System::pview() {
   p.id = id_.data();
   p.pile = pile_.data();
   p.x0 = x0_.data(); p.y0 = y0_.data(); p.z0 = z0_.data();
+  if constexpr (kKeepRemainders) {
+    p.xr = xr_.data(); p.yr = yr_.data(); p.zr = zr_.data();
+  }
   return p;
 }
 
@@ -1070,6 +1097,13 @@ System::Snapshot System::snapshot() {
     s.reals[name] = std::vector<double>(v.begin(), v.end());
   };
   for_each_named_real(put);
+  // Float builds: a position with its remainder, which a double holds exactly and restore splits
+  // back into the same two floats.
+  if constexpr (kKeepRemainders) {
+    s.reals["x"] = exact_position(0);
+    s.reals["y"] = exact_position(1);
+    s.reals["z"] = exact_position(2);
+  }
   s.reals["work_contact"] = work_contact_;
   s.reals["work_wall"] = work_wall_;
   s.reals["power_contact"] = power_contact_;
@@ -1124,6 +1158,16 @@ void System::restore(const Snapshot& s) {
     const auto& src = need(name, v.size());
     for (std::size_t k = 0; k < v.size(); ++k) v[k] = static_cast<real>(src[k]);
   });
+  if constexpr (kKeepRemainders) {
+    const char* names[3] = {"x", "y", "z"};
+    std::vector<real>* pos[3] = {&x_, &y_, &z_};
+    std::vector<real>* rem[3] = {&xr_, &yr_, &zr_};
+    for (int a = 0; a < 3; ++a) {
+      const auto& src = need(names[a], pos[a]->size());
+      for (std::size_t k = 0; k < pos[a]->size(); ++k)
+        (*rem[a])[k] = static_cast<real>(src[k] - static_cast<double>((*pos[a])[k]));
+    }
+  }
   // A ledger the engine does not keep is ignored: runs written while scenes with traces still kept
   // one resume without it.
   if (feat_.tally) {

@@ -161,6 +161,9 @@ class System {
   const std::vector<real>& x() const { return x_; }
   const std::vector<real>& y() const { return y_; }
   const std::vector<real>& z() const { return z_; }
+  // A position axis (0 x, 1 y, 2 z) to the precision the engine keeps it, in memory order: in float
+  // builds the float position plus its rounding remainder (kKeepRemainders), else the position.
+  std::vector<double> exact_position(int axis) const;
   const std::vector<real>& vx() const { return vx_; }
   const std::vector<real>& vy() const { return vy_; }
   const std::vector<real>& vz() const { return vz_; }
@@ -264,6 +267,7 @@ class System {
 
   std::vector<real> x_, y_, z_, vx_, vy_, vz_, wx_, wy_, wz_, fx_, fy_, fz_, tx_, ty_, tz_;
   std::vector<real> radius_, inv_mass_, inv_inertia_, x0_, y0_, z0_;
+  std::vector<real> xr_, yr_, zr_;  // float builds: the positions' rounding remainders (ParticleView::xr)
   std::vector<std::int32_t> id_, label_, pile_, order_;
   std::vector<real> wall_xi_x_, wall_xi_y_, wall_xi_z_, fwall_z_;
   std::vector<double> work_contact_, work_wall_, power_contact_, power_wall_;

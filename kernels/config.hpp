@@ -23,6 +23,11 @@ using real = TAPDEM_REAL_TYPE;  // particle state; accumulations that must not d
 // Per-grain force/torque sums and the integrator's updates; `double` with a `float` state gives the
 // "float storage, double accumulation" build (docs/accuracy.md).
 using accum = TAPDEM_ACCUM_TYPE;
+// Whether positions keep their rounding remainders (ParticleView::xr): with float positions a step
+// below half a position's quantum was lost, so a grain whose speed is below quantum / (2 dt) kept
+// its place while its velocity ran on, and a tall pile jittered and never settled
+// (docs/accuracy.md, "Float positions at the paper's N").
+inline constexpr bool kKeepRemainders = sizeof(real) < sizeof(double);
 using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots fits easily)
 
 // Host threads pay a barrier per loop; below a few thousand grains one thread is faster, so the

@@ -36,8 +36,8 @@ constexpr bool kVector = TAPDEM_FORCE_VECTOR != 0;
 
 // A FirstHalf's advance of the grains [i0, i1): their largest squared displacement.
 inline real first_half_span(const ParticleView& p, const FirstHalf& h, index_t i0, index_t i1) {
-  return h.prm.rotation ? first_half_range<true>(p, h.prm, i0, i1)
-                        : first_half_range<false>(p, h.prm, i0, i1);
+  return h.prm.rotation ? first_half_range_of<true>(p, h.prm, i0, i1)
+                        : first_half_range_of<false>(p, h.prm, i0, i1);
 }
 
 #if !TAPDEM_OFFLOAD

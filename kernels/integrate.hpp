@@ -20,12 +20,16 @@ real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
 // One grain's first half step, returning its squared displacement since the list was built. Both
 // integrate_first_half and the force kernel's fused step (FirstHalf, forces.hpp) run this one body,
 // so they give the same bits.
-template <bool Rot>
+// With Rem (kKeepRemainders and ParticleView::xr set) each coordinate's remainder rides along:
+// the step plus the old remainder is added, and what the float position cannot hold of the sum,
+// exactly (a - b of two nearby floats is exact), is the new remainder.
+template <bool Rot, bool Rem = false>
 [[gnu::always_inline]] inline real first_half_grain(
     index_t i, real* x, real* y, real* z, real* vx, real* vy, real* vz, real* wx, real* wy,
     real* wz, const real* fx, const real* fy, const real* fz, const real* tx, const real* ty,
     const real* tz, const real* im, const real* ii, const real* x0, const real* y0,
-    const real* z0, real dt, real h, real gx, real gy, real gz) {
+    const real* z0, real dt, real h, real gx, real gy, real gz, real* xr = nullptr,
+    real* yr = nullptr, real* zr = nullptr) {
   const accum a = h * im[i];
   const accum ux = accum(vx[i]) + a * fx[i] + h * gx;
   const accum uy = accum(vy[i]) + a * fy[i] + h * gy;
@@ -33,9 +37,22 @@ template <bool Rot>
   vx[i] = static_cast<real>(ux);
   vy[i] = static_cast<real>(uy);
   vz[i] = static_cast<real>(uz);
-  const real xn = static_cast<real>(accum(x[i]) + dt * ux);
-  const real yn = static_cast<real>(accum(y[i]) + dt * uy);
-  const real zn = static_cast<real>(accum(z[i]) + dt * uz);
+  real xn, yn, zn;
+  if constexpr (Rem) {
+    auto advance = [&](real& pos, real& rem, accum u) {
+      const accum step = dt * u + accum(rem);
+      const real moved = static_cast<real>(accum(pos) + step);
+      rem = static_cast<real>(step - (accum(moved) - accum(pos)));
+      return moved;
+    };
+    xn = advance(x[i], xr[i], ux);
+    yn = advance(y[i], yr[i], uy);
+    zn = advance(z[i], zr[i], uz);
+  } else {
+    xn = static_cast<real>(accum(x[i]) + dt * ux);
+    yn = static_cast<real>(accum(y[i]) + dt * uy);
+    zn = static_cast<real>(accum(z[i]) + dt * uz);
+  }
   x[i] = xn;
   y[i] = yn;
   z[i] = zn;
@@ -53,7 +70,7 @@ template <bool Rot>
 // Always inlined, as first_half_grain is: each force instance (forces.cpp, compiled once per
 // instruction set) must run its own copy, where an out-of-line one would be a single weak symbol
 // that the linker takes from any of them.
-template <bool Rot>
+template <bool Rot, bool Rem = false>
 [[gnu::always_inline]] inline real first_half_range(const ParticleView& p, const IntegrateParams& prm, index_t i0, index_t i1) {
   real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
   real *wx = p.wx, *wy = p.wy, *wz = p.wz;
@@ -63,11 +80,20 @@ template <bool Rot>
   real most = 0;
 #pragma omp simd reduction(max : most)
   for (index_t i = i0; i < i1; ++i) {
-    const real d2 = first_half_grain<Rot>(i, x, y, z, vx, vy, vz, wx, wy, wz, fx, fy, fz, tx, ty,
-                                          tz, im, ii, x0, y0, z0, dt, h, gx, gy, gz);
+    const real d2 = first_half_grain<Rot, Rem>(i, x, y, z, vx, vy, vz, wx, wy, wz, fx, fy, fz, tx, ty,
+                                               tz, im, ii, x0, y0, z0, dt, h, gx, gy, gz, p.xr, p.yr, p.zr);
     most = most < d2 ? d2 : most;
   }
   return most;
+}
+
+// first_half_range with the remainders when the view keeps them.
+template <bool Rot>
+[[gnu::always_inline]] inline real first_half_range_of(const ParticleView& p, const IntegrateParams& prm, index_t i0,
+                                                       index_t i1) {
+  if constexpr (kKeepRemainders)
+    if (p.xr != nullptr) return first_half_range<Rot, true>(p, prm, i0, i1);
+  return first_half_range<Rot, false>(p, prm, i0, i1);
 }
 
 // The second half step, v += dt/2 (f/m + g); w += dt/2 t/I, with a tally also the contact and

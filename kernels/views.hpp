@@ -20,6 +20,10 @@ struct ParticleView {
   real *radius = nullptr, *inv_mass = nullptr, *inv_inertia = nullptr;
   index_t *id = nullptr;                            // stable id, survives reordering
   real *x0 = nullptr, *y0 = nullptr, *z0 = nullptr;  // positions at the last neighbor build
+  // Float builds (kKeepRemainders): what rounding a position to float left over, so that steps
+  // smaller than its quantum add up (a 12 cm high pile's quantum is 7.5e-9 m, docs/accuracy.md).
+  // Null: none kept (double builds, and views that tests build by hand).
+  real *xr = nullptr, *yr = nullptr, *zr = nullptr;
   real *max_overlap = nullptr;                      // largest overlap / radius this grain feels now
   index_t *pile = nullptr;                          // batched ensembles: which pile (container) a grain is in
 };

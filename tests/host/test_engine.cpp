@@ -107,6 +107,37 @@ double elastic_energy(System& s) {
   return u;
 }
 
+// A grain drifting at 1 mm/s through empty space, 10 cm up, where a float position's quantum is
+// 7.45e-9 m: each step of 7e-7 s moves it 7e-10 m, a tenth of that. In every build the exact
+// position (a float build's float plus its remainder) must follow z0 + v t to 1e-12 m over 20,000
+// steps (the rounding of 20,000 sums; 3.4e-13 in `mixed`, 4.8e-14 in double), and the stored
+// position to half a quantum more: before the remainders were kept, a float build's grain never
+// left its place (docs/accuracy.md, "Float positions at the paper's N").
+TEST(Engine, StepsBelowThePositionQuantumAddUp) {
+  EngineConfig c = paper_config();
+  c.container_radius = 0.012;
+  c.gravity = 0;
+  c.dt = 7e-7;
+  GrainSet g;
+  g.x = {0.0021}; g.y = {-0.0013}; g.z = {0.1}; g.radius = {0.0005};
+  g.vx = {0}; g.vy = {0}; g.vz = {1e-3}; g.wx = {0}; g.wy = {0}; g.wz = {0};
+  System s(c, g);
+  const double z0 = s.exact_position(2)[0];
+  EXPECT_NEAR(z0, 0.1, 1e-15);  // the remainder holds what the float cannot
+  const int steps = 20000;
+  s.run(steps);
+  s.sync_to_host();
+  // The step as the kernel takes it: the stored speed times the stored step.
+  const double want = 0.1 + steps * static_cast<double>(static_cast<real>(s.dt())) * static_cast<double>(s.vz()[0]);
+  const double quantum = std::nextafter(static_cast<real>(0.1), real(1)) - static_cast<real>(0.1);
+  std::cout << "[engine] " << steps << " steps of " << s.dt() * 1e-3 << " m (quantum " << quantum
+            << " m): exact z - want = " << s.exact_position(2)[0] - want << " m, stored z - want = "
+            << s.z()[0] - want << " m\n";
+  EXPECT_NEAR(s.exact_position(2)[0], want, 1e-12);
+  EXPECT_NEAR(s.z()[0], want, 0.5 * quantum + 1e-12);
+  EXPECT_NEAR(s.exact_position(0)[0], 0.0021, 1e-15);  // at rest across: no drift from the remainders
+}
+
 TEST(Engine, ElasticFrictionlessEnergyConservedOver1e5Steps) {
   EngineConfig c = paper_config(0.0, 1.0);
   c.container_radius = 0.004;

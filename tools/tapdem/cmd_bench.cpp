@@ -146,7 +146,8 @@ GrainSet grains_of(System& sys) {
   sys.sync_to_host();
   GrainSet g;
   auto cp = [](const std::vector<real>& v) { return std::vector<double>(v.begin(), v.end()); };
-  g.x = cp(sys.x()), g.y = cp(sys.y()), g.z = cp(sys.z()), g.radius = cp(sys.radius());
+  g.x = sys.exact_position(0), g.y = sys.exact_position(1), g.z = sys.exact_position(2);
+  g.radius = cp(sys.radius());
   g.vx = cp(sys.vx()), g.vy = cp(sys.vy()), g.vz = cp(sys.vz());
   g.wx = cp(sys.wx()), g.wy = cp(sys.wy()), g.wz = cp(sys.wz());
   g.id.assign(sys.id().begin(), sys.id().begin() + sys.size());

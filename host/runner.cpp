@@ -424,6 +424,15 @@ void check_engines_option(const RunOptions& o, bool resuming = false) {
                      "share its host-parallel switch, kernels/config.hpp); use --engines 1 or a host build");
 }
 
+// Pile q's names in a batch checkpoint, "p<q>.". Appended piece by piece: GCC 12 warns
+// (-Wrestrict, a false positive) on "p" + std::to_string(q) + ".".
+std::string pile_prefix(std::size_t q) {
+  std::string pre = "p";
+  pre += std::to_string(q);
+  pre += '.';
+  return pre;
+}
+
 // Realizations in groups of opt.batch, each group stepped as one batched engine, or dealt out to
 // several engines that host threads step side by side (opt.engines). Every pile keeps its own
 // protocol position, settling state and analyzers, and runs exactly the steps it would run alone
@@ -479,7 +488,7 @@ class BatchRunner {
       p.finished = p.index >= static_cast<std::int64_t>(schedule_.size());
       p.analyzers = make_analyzers(scene_);
       System::Snapshot snap;
-      const std::string pre = "p" + std::to_string(q) + ".";
+      const std::string pre = pile_prefix(q);
       for (const auto& [k, v] : c.engine.reals)
         if (k.rfind(pre, 0) == 0) snap.reals[k.substr(pre.size())] = v;
       for (const auto& [k, v] : c.engine.ints)
@@ -752,7 +761,7 @@ class BatchRunner {
     std::vector<std::int64_t> pr, pi, pp;
     for (std::size_t q = 0; q < piles_.size(); ++q) {
       const Pile& p = piles_[q];
-      const std::string pre = "p" + std::to_string(q) + ".";
+      const std::string pre = pile_prefix(q);
       for (const auto& [k, v] : p.boundary.reals) c.engine.reals[pre + k] = v;
       for (const auto& [k, v] : p.boundary.ints) c.engine.ints[pre + k] = v;
       pr.push_back(p.r);

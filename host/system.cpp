@@ -420,16 +420,11 @@ std::unique_ptr<System> System::extract(int pile) {
   sync_to_host();
   const index_t per = n_ / piles_, first = pile * per;
   GrainSet g;
-  auto take = [&](std::vector<double>& d, const std::vector<real>& v) {
+  auto take = [&](std::vector<double>& d, const auto& v) {
     d.resize(static_cast<std::size_t>(per));
     for (index_t k = 0; k < per; ++k) d[k] = v[order_[first + k]];
   };
-  const std::vector<double> ex = exact_position(0), ey = exact_position(1), ez = exact_position(2);
-  auto take_exact = [&](std::vector<double>& d, const std::vector<double>& v) {
-    d.resize(static_cast<std::size_t>(per));
-    for (index_t k = 0; k < per; ++k) d[k] = v[order_[first + k]];
-  };
-  take_exact(g.x, ex); take_exact(g.y, ey); take_exact(g.z, ez); take(g.radius, radius_);
+  take(g.x, exact_position(0)); take(g.y, exact_position(1)); take(g.z, exact_position(2)); take(g.radius, radius_);
   take(g.vx, vx_); take(g.vy, vy_); take(g.vz, vz_);
   take(g.wx, wx_); take(g.wy, wy_); take(g.wz, wz_);
   EngineConfig cfg = cfg_;

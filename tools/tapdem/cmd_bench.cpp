@@ -239,6 +239,20 @@ std::unique_ptr<System> placeholder(const Scene& scene, std::uint64_t seed) {
                                   lattice_column(d, 0.5 * scene.container_diameter, 0.0, max_diameter(scene) * 1.01, 1));
 }
 
+// A cached pile's pour record (what store_cached writes): false when it is missing or misshapen.
+bool read_pour_record(const Checkpoint& c, SettleResult& pour, double& wall_s) {
+  const auto r = c.reals.find("pour");
+  const auto i = c.ints.find("pour");
+  if (r == c.reals.end() || i == c.ints.end() || r->second.size() != 4 || i->second.size() != 2) return false;
+  pour.time = r->second[0];
+  pour.ke_trans = r->second[1];
+  pour.ke_rot = r->second[2];
+  wall_s = r->second[3];
+  pour.settled = i->second[0] != 0;
+  pour.steps = i->second[1];
+  return true;
+}
+
 bool load_cached(const Scene& scene, std::uint64_t seed, const std::string& key, Pile& p) {
   std::error_code ec;
   if (!fs::exists(p.cache_file, ec)) return false;
@@ -246,17 +260,10 @@ bool load_cached(const Scene& scene, std::uint64_t seed, const std::string& key,
     Checkpoint c = read_checkpoint(p.cache_file);
     if (c.strings["key"] != key)
       throw IoError(p.cache_file + ": holds a different scene (hash collision or foreign file)");
-    const auto& r = c.reals.at("pour");
-    const auto& i = c.ints.at("pour");
-    if (r.size() != 4 || i.size() != 2) throw IoError(p.cache_file + ": 'pour' entries have the wrong size");
+    if (!read_pour_record(c, p.pour, p.pour_wall_s))
+      throw IoError(p.cache_file + ": 'pour' entries are missing or have the wrong size");
     auto sys = placeholder(scene, seed);
     sys->restore(c.engine);
-    p.pour.time = r[0];
-    p.pour.ke_trans = r[1];
-    p.pour.ke_rot = r[2];
-    p.pour_wall_s = r[3];
-    p.pour.settled = i[0] != 0;
-    p.pour.steps = i[1];
     p.sys = std::move(sys);
     p.cached = true;
     return true;
@@ -323,10 +330,10 @@ Pile pile_from_file(const Scene& scene, const Options& o, std::uint64_t seed, co
   } catch (const std::exception& e) {
     throw InputError(what + "not a readable tapdem checkpoint (" + e.what() + ")");
   }
+  Pile p;
+  double source_wall_s = 0;
   const auto k = c.strings.find("key");
-  const auto r = c.reals.find("pour");
-  const auto i = c.ints.find("pour");
-  if (k == c.strings.end() || r == c.reals.end() || i == c.ints.end() || r->second.size() != 4 || i->second.size() != 2)
+  if (k == c.strings.end() || !read_pour_record(c, p.from_pour, source_wall_s))
     throw InputError(what + "holds no key and pour record (" + kPileRule + ")");
   const auto want = scene_lines(key), have = scene_lines(k->second);
   for (std::size_t l = 0; l < std::max(want.size(), have.size()); ++l) {
@@ -335,18 +342,12 @@ Pile pile_from_file(const Scene& scene, const Options& o, std::uint64_t seed, co
       throw InputError(what + "was poured for another scene or seed: its key has '" + b + "' where this one has '" +
                        a + "' (only the build may differ: precision, kernels, version, device)");
   }
-  Pile p;
   p.from_file = o.pile;
   {
     std::istringstream in(k->second);
     for (std::string line; std::getline(in, line);)
       if (line.rfind("sizeof(real) ", 0) == 0) p.from_real = line.substr(13) == "4" ? "float" : "double";
   }
-  p.from_pour.time = r->second[0];
-  p.from_pour.ke_trans = r->second[1];
-  p.from_pour.ke_rot = r->second[2];
-  p.from_pour.settled = i->second[0] != 0;
-  p.from_pour.steps = i->second[1];
   p.sys = placeholder(scene, seed);
   try {
     p.sys->restore(c.engine);

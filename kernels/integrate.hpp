@@ -39,15 +39,19 @@ template <bool Rot, bool Rem = false>
   vz[i] = static_cast<real>(uz);
   real xn, yn, zn;
   if constexpr (Rem) {
-    auto advance = [&](real& pos, real& rem, accum u) {
+    auto advance = [dt](real pos, real rem, accum u, real& rem_out) {
       const accum step = dt * u + accum(rem);
       const real moved = static_cast<real>(accum(pos) + step);
-      rem = static_cast<real>(step - (accum(moved) - accum(pos)));
+      rem_out = static_cast<real>(step - (accum(moved) - accum(pos)));
       return moved;
     };
-    xn = advance(x[i], xr[i], ux);
-    yn = advance(y[i], yr[i], uy);
-    zn = advance(z[i], zr[i], uz);
+    real rx, ry, rz;
+    xn = advance(x[i], xr[i], ux, rx);
+    yn = advance(y[i], yr[i], uy, ry);
+    zn = advance(z[i], zr[i], uz, rz);
+    xr[i] = rx;
+    yr[i] = ry;
+    zr[i] = rz;
   } else {
     xn = static_cast<real>(accum(x[i]) + dt * ux);
     yn = static_cast<real>(accum(y[i]) + dt * uy);
@@ -76,12 +80,15 @@ template <bool Rot, bool Rem = false>
   real *wx = p.wx, *wy = p.wy, *wz = p.wz;
   const real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
   const real *im = p.inv_mass, *ii = p.inv_inertia, *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
+  // Passed as p.xr, p.yr, p.zr, two of the three remainders were loaded and stored through gathers
+  // and scatters in GCC 12's vector loop, the sweep 2.6x the double build's (docs/performance.md).
+  real *xr = p.xr, *yr = p.yr, *zr = p.zr;
   const real dt = prm.dt, h = real(0.5) * prm.dt, gx = prm.gx, gy = prm.gy, gz = prm.gz;
   real most = 0;
 #pragma omp simd reduction(max : most)
   for (index_t i = i0; i < i1; ++i) {
     const real d2 = first_half_grain<Rot, Rem>(i, x, y, z, vx, vy, vz, wx, wy, wz, fx, fy, fz, tx, ty,
-                                               tz, im, ii, x0, y0, z0, dt, h, gx, gy, gz, p.xr, p.yr, p.zr);
+                                               tz, im, ii, x0, y0, z0, dt, h, gx, gy, gz, xr, yr, zr);
     most = most < d2 ? d2 : most;
   }
   return most;

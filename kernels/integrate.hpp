@@ -21,8 +21,9 @@ real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, boo
 // integrate_first_half and the force kernel's fused step (FirstHalf, forces.hpp) run this one body,
 // so they give the same bits.
 // With Rem (kKeepRemainders and ParticleView::xr set) each coordinate's remainder rides along:
-// the step plus the old remainder is added, and what the float position cannot hold of the sum,
-// exactly (a - b of two nearby floats is exact), is the new remainder.
+// the step plus the old remainder is added, and what the float position cannot hold of the sum is
+// the new remainder, exactly by Knuth's two-sum whatever the two terms' magnitudes (a grain near
+// the axis has |x| below its step).
 template <bool Rot, bool Rem = false>
 [[gnu::always_inline]] inline real first_half_grain(
     index_t i, real* x, real* y, real* z, real* vx, real* vy, real* vz, real* wx, real* wy,
@@ -39,16 +40,20 @@ template <bool Rot, bool Rem = false>
   vz[i] = static_cast<real>(uz);
   real xn, yn, zn;
   if constexpr (Rem) {
-    auto advance = [dt](real pos, real rem, accum u, real& rem_out) {
-      const accum step = dt * u + accum(rem);
-      const real moved = static_cast<real>(accum(pos) + step);
-      rem_out = static_cast<real>(step - (accum(moved) - accum(pos)));
+    // In real arithmetic, with double sums too (mixed): the conversions to double and back cost
+    // the mixed tap 1.02x (docs/performance.md). Rounding s loses no more than rounding a double
+    // remainder to float did, 2^-24 of the step.
+    auto advance = [dt](real pos, real rem, real u, real& rem_out) {
+      const real s = dt * u + rem;
+      const real moved = pos + s;
+      const real back = moved - pos;
+      rem_out = (pos - (moved - back)) + (s - back);
       return moved;
     };
     real rx, ry, rz;
-    xn = advance(x[i], xr[i], ux, rx);
-    yn = advance(y[i], yr[i], uy, ry);
-    zn = advance(z[i], zr[i], uz, rz);
+    xn = advance(x[i], xr[i], vx[i], rx);
+    yn = advance(y[i], yr[i], vy[i], ry);
+    zn = advance(z[i], zr[i], vz[i], rz);
     xr[i] = rx;
     yr[i] = ry;
     zr[i] = rz;

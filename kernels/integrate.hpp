@@ -41,8 +41,9 @@ template <bool Rot, bool Rem = false>
   real xn, yn, zn;
   if constexpr (Rem) {
     // In real arithmetic, with double sums too (mixed): the conversions to double and back cost
-    // the mixed tap 1.02x (docs/performance.md). Rounding s loses no more than rounding a double
-    // remainder to float did, 2^-24 of the step.
+    // the mixed tap 1.02x (docs/performance.md). Rounding s loses 2^-24 of step plus remainder,
+    // as rounding the double remainder to float did of the remainder. No product in the two-sum,
+    // so a contracting device compiler can only change how s rounds.
     auto advance = [dt](real pos, real rem, real u, real& rem_out) {
       const real s = dt * u + rem;
       const real moved = pos + s;

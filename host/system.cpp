@@ -956,7 +956,8 @@ void System::check_now() {
   auto where = [&](index_t i, const std::string& what, double value, const std::string& limit) {
 #if TAPDEM_OFFLOAD
     if (mapped_ && i >= 0) {
-      std::int32_t* ids = id_.data();
+      // GCC 12 counts no use of ids in the target update clause and warned it was unused.
+      [[maybe_unused]] std::int32_t* ids = id_.data();
 #pragma omp target update from(ids[i:1])
     }
 #endif

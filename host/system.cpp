@@ -76,6 +76,10 @@ bool ContainerMotion::finished(double tau) const { return tau >= kPi / omega; }
 System::System(const EngineConfig& cfg, const GrainSet& g) : System(cfg, std::vector<GrainSet>{g}) {}
 
 namespace {
+// What rounding an exact position to the float `pos` left over (float builds): the two add back
+// to it, so a double pile goes on from its exact positions and a snapshot restores the same bits.
+real remainder_of(double exact, real pos) { return static_cast<real>(exact - static_cast<double>(pos)); }
+
 // The piles of a batch side by side, ids offset so pile q holds [q N, (q+1) N).
 GrainSet concatenate(const std::vector<GrainSet>& piles) {
   if (piles.empty()) throw InputError("run.batch = 0: a batch needs at least one pile");
@@ -161,9 +165,9 @@ System::System(const EngineConfig& cfg, const std::vector<GrainSet>& piles) : cf
     if constexpr (kKeepRemainders) {
       // What the float position could not hold: a double pile (a pour from another build, a
       // batch's solos) goes on from its exact positions.
-      xr_[i] = static_cast<real>(g.x[i] - static_cast<double>(x_[i]));
-      yr_[i] = static_cast<real>(g.y[i] - static_cast<double>(y_[i]));
-      zr_[i] = static_cast<real>(g.z[i] - static_cast<double>(z_[i]));
+      xr_[i] = remainder_of(g.x[i], x_[i]);
+      yr_[i] = remainder_of(g.y[i], y_[i]);
+      zr_[i] = remainder_of(g.z[i], z_[i]);
     }
     vx_[i] = static_cast<real>(opt(g.vx, i));
     vy_[i] = static_cast<real>(opt(g.vy, i));
@@ -1161,7 +1165,7 @@ void System::restore(const Snapshot& s) {
     for (int a = 0; a < 3; ++a) {
       const auto& src = need(names[a], pos[a]->size());
       for (std::size_t k = 0; k < pos[a]->size(); ++k)
-        (*rem[a])[k] = static_cast<real>(src[k] - static_cast<double>((*pos[a])[k]));
+        (*rem[a])[k] = remainder_of(src[k], (*pos[a])[k]);
     }
   }
   // A ledger the engine does not keep is ignored: runs written while scenes with traces still kept

@@ -34,9 +34,8 @@ real first_half(const ParticleView& p, const IntegrateParams& prm, bool on_devic
 }  // namespace
 
 real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device) {
-  if constexpr (kKeepRemainders)
-    if (p.xr != nullptr)
-      return prm.rotation ? first_half<true, true>(p, prm, on_device) : first_half<false, true>(p, prm, on_device);
+  if (keeps_remainders(p))
+    return prm.rotation ? first_half<true, true>(p, prm, on_device) : first_half<false, true>(p, prm, on_device);
   return prm.rotation ? first_half<true, false>(p, prm, on_device) : first_half<false, false>(p, prm, on_device);
 }
 

@@ -17,6 +17,9 @@ struct IntegrateParams {
 // same sweep, so the test costs no pass over the grains of its own.
 real integrate_first_half(const ParticleView& p, const IntegrateParams& prm, bool on_device);
 
+// Whether a view carries positions' remainders (float builds; views built by hand may not).
+inline bool keeps_remainders(const ParticleView& p) { return kKeepRemainders && p.xr != nullptr; }
+
 // One grain's first half step, returning its squared displacement since the list was built. Both
 // integrate_first_half and the force kernel's fused step (FirstHalf, forces.hpp) run this one body,
 // so they give the same bits.
@@ -87,7 +90,7 @@ template <bool Rot, bool Rem = false>
   const real *fx = p.fx, *fy = p.fy, *fz = p.fz, *tx = p.tx, *ty = p.ty, *tz = p.tz;
   const real *im = p.inv_mass, *ii = p.inv_inertia, *x0 = p.x0, *y0 = p.y0, *z0 = p.z0;
   // Passed as p.xr, p.yr, p.zr, two of the three remainders were loaded and stored through gathers
-  // and scatters in GCC 12's vector loop, the sweep 2.6x the double build's (docs/performance.md).
+  // and scatters in GCC 12's vector loop: 12.6 % of a mixed tap's samples, 4.8 % in double.
   real *xr = p.xr, *yr = p.yr, *zr = p.zr;
   const real dt = prm.dt, h = real(0.5) * prm.dt, gx = prm.gx, gy = prm.gy, gz = prm.gz;
   real most = 0;
@@ -104,8 +107,7 @@ template <bool Rot, bool Rem = false>
 template <bool Rot>
 [[gnu::always_inline]] inline real first_half_range_of(const ParticleView& p, const IntegrateParams& prm, index_t i0,
                                                        index_t i1) {
-  if constexpr (kKeepRemainders)
-    if (p.xr != nullptr) return first_half_range<Rot, true>(p, prm, i0, i1);
+  if (keeps_remainders(p)) return first_half_range<Rot, true>(p, prm, i0, i1);
   return first_half_range<Rot, false>(p, prm, i0, i1);
 }
 

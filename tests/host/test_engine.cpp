@@ -110,7 +110,7 @@ double elastic_energy(System& s) {
 // A grain drifting at 1 mm/s through empty space, 10 cm up, where a float position's quantum is
 // 7.45e-9 m: each step of 7e-7 s moves it 7e-10 m, a tenth of that. In every build the exact
 // position (a float build's float plus its remainder) must follow z0 + v t to 1e-12 m over 20,000
-// steps (the rounding of 20,000 sums; 3.4e-13 in `mixed`, 4.8e-14 in double), and the stored
+// steps (the rounding of 20,000 sums; 7.8e-14 in `mixed`, 4.8e-14 in double), and the stored
 // position to half a quantum more: before the remainders were kept, a float build's grain never
 // left its place (docs/accuracy.md, "Float positions at the paper's N").
 TEST(Engine, StepsBelowThePositionQuantumAddUp) {

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <type_traits>
 
 #ifndef TAPDEM_REAL_TYPE
 #define TAPDEM_REAL_TYPE double
@@ -29,6 +30,8 @@ using accum = TAPDEM_ACCUM_TYPE;
 // (docs/accuracy.md, "Float positions at the paper's N").
 inline constexpr bool kKeepRemainders = sizeof(real) < sizeof(double);
 using index_t = std::int32_t;   // particle and slot indices (60,000 x 32 slots fits easily)
+// The unsigned integer of a real's width, for tests and sign flips on its bit pattern.
+using real_bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
 
 // Host threads pay a barrier per loop; below a few thousand grains one thread is faster, so the
 // engine switches host parallelism off for small systems (results do not depend on it). One per

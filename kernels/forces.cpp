@@ -399,13 +399,13 @@ inline WallForce wall_force(const PairParams& gw, real delta, real ri, real mi, 
 // partners' results negated (a + (-b) is a - b to the last bit). The sign is built from the sign
 // bit of j - lo, not selected by j < lo: GCC 12 splits a loop at such a test into a lower and an
 // upper loop (-fsplit-loops), and their exits mispredict on a pile whose lists are too many for
-// the predictor to learn step after step (1.19x on the 60,000-grain pile; 0.97-0.98x on the
-// 10,000-grain one, where it learns them, docs/performance.md).
+// the predictor to learn step after step (1.20x mixed and 1.15x double on the 60,000-grain pile;
+// 0.98-1.01x on the 10,000-grain one, where it learns them, docs/performance.md).
 template <bool Friction>
 inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t* pair,
                       const real* pfx, const real* pfy, const real* pfz, const real* pcx,
                       const real* pcy, const real* pcz, accum* s) {
-  using bits = std::conditional_t<sizeof(real) == 8, std::uint64_t, std::uint32_t>;
+  using bits = real_bits;
   const bits one = std::bit_cast<bits>(real(1));
   for (index_t j = 0; j < m; ++j) {
     const index_t k = pair[row + j];

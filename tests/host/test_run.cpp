@@ -342,8 +342,8 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
   // finishes last); tapdem info once counted the frames past that row's tap as dropped.
   std::int64_t last_frame = -1;
   for (auto t : tapdem::ResultsFile::frame_taps(dir + "/results.h5")) last_frame = std::max(last_frame, t);
-  // Which pile finishes last is the physics': the float builds' bits let realization 1 finish
-  // last, so there the check would test nothing and the test says so instead of failing.
+  // Which pile finishes last is the physics': in the mixed build realization 1 finishes last, so
+  // a float build's run may leave the check nothing to test, and the test says so instead.
   if (sizeof(tapdem::real) < 8 && rows.back().tap >= last_frame)
     GTEST_SKIP() << "this float build's piles finished in tap order: the info check would test nothing";
   ASSERT_LT(rows.back().tap, last_frame) << "the piles finished in tap order: the info check below tests nothing";

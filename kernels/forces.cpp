@@ -608,17 +608,28 @@ template <TangentialMode Mode, bool Poly>
     const index_t ke = std::min<index_t>(kb + kStage, k1);
     index_t touch[kStage], clear[kStage];
     index_t m = 0, mc = 0;
-    for (index_t k = kb; k < ke; ++k) {
-      const index_t i = first[k], j = second[k];
-      const real dx = x[i] - x[j], dy = y[i] - y[j], dz = z[i] - z[j];
-      const real rs = Poly ? rad[i] + rad[j] : mono_r + mono_r;
-      const bool on = dx * dx + dy * dy + dz * dz < rs * rs;
-      touch[m] = k;
-      m += on ? 1 : 0;
-      // Out of contact, and not known to be cleared.
-      clear[mc] = k;
-      mc += !on && (!known || live[k] != 0) ? 1 : 0;
-    }
+    // Both counts by bitwise operations on the tests: with `&&`, GCC 12 branched on each pair's
+    // contact, an outcome the predictor cannot learn once a thread holds many pairs.
+    auto test = [&](auto kn) {
+      for (index_t k = kb; k < ke; ++k) {
+        const index_t i = first[k], j = second[k];
+        const real dx = x[i] - x[j], dy = y[i] - y[j], dz = z[i] - z[j];
+        const real rs = Poly ? rad[i] + rad[j] : mono_r + mono_r;
+        const auto on = static_cast<index_t>(dx * dx + dy * dy + dz * dz < rs * rs);
+        touch[m] = k;
+        m += on;
+        // Out of contact, and not known to be cleared.
+        clear[mc] = k;
+        if constexpr (decltype(kn)::value)
+          mc += (on ^ 1) & static_cast<index_t>(live[k] != 0);
+        else
+          mc += on ^ 1;
+      }
+    };
+    if (known)
+      test(std::true_type{});
+    else
+      test(std::false_type{});
     PairStage st;
     alignas(64) real sx[kStage], sy[kStage], sz[kStage];
     for (index_t l = 0; l < m; ++l) {

@@ -405,11 +405,10 @@ template <bool Friction>
 inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t* pair,
                       const real* pfx, const real* pfy, const real* pfz, const real* pcx,
                       const real* pcy, const real* pcz, accum* s) {
-  using bits = real_bits;
-  const bits one = std::bit_cast<bits>(real(1));
+  const real_bits one = std::bit_cast<real_bits>(real(1));
   for (index_t j = 0; j < m; ++j) {
     const index_t k = pair[row + j];
-    const bits below = static_cast<bits>(static_cast<std::uint32_t>(j - lo) >> 31) << (8 * sizeof(real) - 1);
+    const real_bits below = static_cast<real_bits>(static_cast<std::uint32_t>(j - lo) >> 31) << (8 * sizeof(real) - 1);
     const real sgn = std::bit_cast<real>(one | below);  // -1 in the lower slots, else 1
     s[0] += sgn * pfx[k];
     s[1] += sgn * pfy[k];

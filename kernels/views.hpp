@@ -102,8 +102,7 @@ struct PairView {
 // A -0 counts as set and is cleared to +0, which no force can tell apart. Always inlined, as
 // every force instance (each built for its own instruction set) calls it.
 TAPDEM_ALWAYS_INLINE bool history_set(real a, real b, real c) {
-  using bits = real_bits;
-  return (std::bit_cast<bits>(a) | std::bit_cast<bits>(b) | std::bit_cast<bits>(c)) != 0;
+  return (std::bit_cast<real_bits>(a) | std::bit_cast<real_bits>(b) | std::bit_cast<real_bits>(c)) != 0;
 }
 
 // Tangential history of grain-wall contacts: one slot per wall (floor, side, lid) per grain.

@@ -337,18 +337,22 @@ TEST(Run, ResumingAFinishedBatchAddsNothing) {
       << o.out;
   const auto rows = tapdem::ResultsFile::read_taps(dir + "/results.h5");
   ASSERT_EQ(rows.size(), 8u);
-  // Every frame has its row, in whatever order the piles committed them. The check means something
-  // only where the last row committed is not the last tap's (true of this scene: realization 0
-  // finishes last); tapdem info once counted the frames past that row's tap as dropped.
+  // Every frame has its row, in whatever order the piles committed them. The info check means
+  // something only where the last row committed is not the last tap's (in double builds,
+  // realization 0 finishes last); tapdem info once counted the frames past that row's tap as dropped.
   std::int64_t last_frame = -1;
   for (auto t : tapdem::ResultsFile::frame_taps(dir + "/results.h5")) last_frame = std::max(last_frame, t);
-  // Which pile finishes last is the physics': in the mixed build realization 1 finishes last, so
-  // a float build's run may leave the check nothing to test, and the test says so instead.
-  if (sizeof(tapdem::real) < 8 && rows.back().tap >= last_frame)
-    GTEST_SKIP() << "this float build's piles finished in tap order: the info check would test nothing";
-  ASSERT_LT(rows.back().tap, last_frame) << "the piles finished in tap order: the info check below tests nothing";
-  const Out info = sh(kBin + " info " + dir);
-  EXPECT_EQ(info.out.find("dropped on resume"), std::string::npos) << info.out;
+  // Which pile finishes last is the physics': in the mixed build realization 1 does, so a float
+  // build leaves out the info check alone and still checks the resumes below.
+  const bool out_of_order = rows.back().tap < last_frame;
+  if (sizeof(tapdem::real) == 8)
+    ASSERT_TRUE(out_of_order) << "the piles finished in tap order: the info check below tests nothing";
+  if (out_of_order) {
+    const Out info = sh(kBin + " info " + dir);
+    EXPECT_EQ(info.out.find("dropped on resume"), std::string::npos) << info.out;
+  } else {
+    std::cout << "[run] this float build's piles finished in tap order: the info check is left out\n";
+  }
   for (const char* engines : {"1", "2"}) {
     const Out r = sh(kBin + " resume " + dir + " --threads 2 --engines " + engines);
     ASSERT_EQ(r.rc, 0) << r.out;

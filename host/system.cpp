@@ -277,7 +277,7 @@ void System::map_to_device() {
   }
   for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
     dev_enter(*v);
-  for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
+  dev_enter(pair_res_);
   for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_enter(*v);
   mapped_ = true;
 }
@@ -297,7 +297,7 @@ void System::unmap_from_device() {
   }
   for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
     dev_exit(*v);
-  for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
+  dev_exit(pair_res_);
   for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_exit(*v);
   mapped_ = false;
 }
@@ -341,8 +341,8 @@ std::size_t System::buffer_bytes() const {
   auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
   for (const auto* v : {&x_, &y_, &z_, &vx_, &vy_, &vz_, &wx_, &wy_, &wz_, &fx_, &fy_, &fz_, &tx_, &ty_, &tz_,
                         &radius_, &inv_mass_, &inv_inertia_, &x0_, &y0_, &z0_, &xr_, &yr_, &zr_,
-                        &wall_xi_x_, &wall_xi_y_, &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_,
-                        &pair_cy_, &pair_cz_, &pair_xi_x_, &pair_xi_y_, &pair_xi_z_, &pack_})
+                        &wall_xi_x_, &wall_xi_y_, &wall_xi_z_, &fwall_z_, &scratch_real_, &pair_res_,
+                        &pair_xi_x_, &pair_xi_y_, &pair_xi_z_, &pack_})
     add(*v);
   for (const auto* v : {&id_, &label_, &pile_, &order_, &cell_key_, &cell_count_, &cell_start_, &cell_sorted_,
                         &scratch_index_, &scan_partial_, &pair_lower_, &pair_offset_, &pair_index_, &pair_first_,
@@ -544,10 +544,9 @@ PairView System::pairview() {
   v.second = pair_second_.data();
   v.slot = pair_slot_.data();
   v.scan = scan_partial_.data();
-  v.fx = pair_fx_.data(); v.fy = pair_fy_.data(); v.fz = pair_fz_.data();
-  v.cx = pair_cx_.empty() ? nullptr : pair_cx_.data();
-  v.cy = pair_cy_.empty() ? nullptr : pair_cy_.data();
-  v.cz = pair_cz_.empty() ? nullptr : pair_cz_.data();
+  // On the host the rows start on a cache line, so none straddles two (offload maps the buffer
+  // as it is).
+  v.res = TAPDEM_OFFLOAD ? pair_res_.data() : pack_aligned(pair_res_.data());
   v.xi_x = pair_xi_x_.empty() ? nullptr : pair_xi_x_.data();
   v.xi_y = pair_xi_y_.empty() ? nullptr : pair_xi_y_.data();
   v.xi_z = pair_xi_z_.empty() ? nullptr : pair_xi_z_.data();
@@ -581,15 +580,14 @@ void System::link_pair_scratch() {
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_exit(*v);
-      for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_exit(*v);
+      dev_exit(pair_res_);
       for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_exit(*v);
     }
     pair_lower_.assign(static_cast<std::size_t>(n_), 0);
     pair_offset_.assign(static_cast<std::size_t>(n_) + 1, 0);
     pair_index_.assign(slots, 0);
     for (auto* v : {&pair_first_, &pair_second_, &pair_slot_}) v->assign(pairs, 0);
-    for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_}) v->assign(pairs, 0);
-    for (auto* v : {&pair_cx_, &pair_cy_, &pair_cz_}) v->assign(torque ? pairs : 0, 0);
+    pair_res_.assign(pairs * static_cast<std::size_t>(pair_res_width(torque)) + 64 / sizeof(real), 0);
     for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) v->assign(torque ? pairs : 0, 0);
     // Only the vector instances read the pack; offload builds have none.
     const bool pack = !TAPDEM_OFFLOAD && (force_isa_available(ForceIsa::avx512) ||
@@ -603,7 +601,7 @@ void System::link_pair_scratch() {
     if (mapped_) {
       for (auto* v : {&pair_lower_, &pair_offset_, &pair_index_, &pair_first_, &pair_second_, &pair_slot_})
         dev_enter(*v);
-      for (auto* v : {&pair_fx_, &pair_fy_, &pair_fz_, &pair_cx_, &pair_cy_, &pair_cz_}) dev_enter(*v);
+      dev_enter(pair_res_);
       for (auto* v : {&pair_xi_x_, &pair_xi_y_, &pair_xi_z_}) dev_enter(*v);
     }
   }

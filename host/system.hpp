@@ -276,7 +276,7 @@ class System {
   // Per-slot scratch of the current list's pair forces (see PairView).
   std::vector<index_t> pair_lower_, pair_offset_, pair_index_, pair_first_, pair_second_, pair_slot_;
   index_t npairs_ = 0;
-  std::vector<real> pair_fx_, pair_fy_, pair_fz_, pair_cx_, pair_cy_, pair_cz_;
+  std::vector<real> pair_res_;  // PairView::res, 64-byte aligned from pack_aligned on
   std::vector<real> pair_xi_x_, pair_xi_y_, pair_xi_z_;
   std::vector<real> pack_;  // PairView::pack (with 64 bytes of slack for its alignment)
   index_t pack_rows_ = 0, pack_reach_ = -1;

@@ -193,21 +193,28 @@ TAPDEM_ALWAYS_INLINE PairOut pair_law(const PairInput& in, real r2, bool on, rea
   return o;
 }
 
-// Pair k's results and new history into the pair buffers (PairView's fx ... xi_z).
+// Pair k's results into its row (PairView::res; the row's padding stays zero) and its new history.
 template <bool Friction>
-TAPDEM_ALWAYS_INLINE void store_pair(index_t k, const PairOut& o, real* fx, real* fy, real* fz, real* cx,
-                                     real* cy, real* cz, real* hx, real* hy, real* hz) {
-  fx[k] = o.fx;
-  fy[k] = o.fy;
-  fz[k] = o.fz;
+TAPDEM_ALWAYS_INLINE void store_pair(index_t k, const PairOut& o, real* res, real* hx, real* hy, real* hz) {
+  real* r = res + pair_res_width(Friction) * k;
+  r[0] = o.fx;
+  r[1] = o.fy;
+  r[2] = o.fz;
   if constexpr (Friction) {
+    r[3] = o.cx;
+    r[4] = o.cy;
+    r[5] = o.cz;
     hx[k] = o.hx;
     hy[k] = o.hy;
     hz[k] = o.hz;
-    cx[k] = o.cx;
-    cy[k] = o.cy;
-    cz[k] = o.cz;
   }
+}
+
+// Pair k's results zeroed (out of contact).
+template <bool Friction>
+TAPDEM_ALWAYS_INLINE void clear_pair(index_t k, real* res) {
+  real* r = res + pair_res_width(Friction) * k;
+  for (index_t c = 0; c < (Friction ? 6 : 3); ++c) r[c] = real(0);
 }
 
 // The vector instance reads its pairs' inputs from a staging block, so the law's loop loads them
@@ -345,6 +352,56 @@ inline Row friction_row(const real* pi, const real* pj) {
 }
 #pragma GCC diagnostic pop
 
+// A block's pair results as the vector law leaves them, one array a component (force, torque), to
+// be turned into rows (PairView::res) by results_to_rows.
+struct PairResults {
+  alignas(64) real c[6][kStage];
+};
+
+// Results l of a block into its slot of `out`.
+template <bool Friction>
+TAPDEM_ALWAYS_INLINE void stage_result(PairResults& out, index_t l, const PairOut& o) {
+  out.c[0][l] = o.fx;
+  out.c[1][l] = o.fy;
+  out.c[2][l] = o.fz;
+  if constexpr (Friction) {
+    out.c[3][l] = o.cx;
+    out.c[4][l] = o.cy;
+    out.c[5][l] = o.cz;
+  }
+}
+
+// The block's m results to rows from `rows` on, by transposes: eight pairs a time in float with
+// friction (an 8 x 8 transpose, rows 6 and 7 the zero padding), four otherwise (4 x 4, twice for
+// double's two half rows with friction), the remainder one by one.
+template <bool Friction>
+inline void results_to_rows(const PairResults& o, index_t m, real* rows) {
+  constexpr index_t W = pair_res_width(Friction);
+  index_t l = 0;
+  const Row zero = {0, 0, 0, 0};
+  if constexpr (Friction && kWideRows) {
+    for (; l + 8 <= m; l += 8) {
+      const Row8 z8 = {0, 0, 0, 0, 0, 0, 0, 0};
+      const Row8 r[8] = {load_row<Row8>(o.c[0] + l), load_row<Row8>(o.c[1] + l), load_row<Row8>(o.c[2] + l),
+                         load_row<Row8>(o.c[3] + l), load_row<Row8>(o.c[4] + l), load_row<Row8>(o.c[5] + l),
+                         z8, z8};
+      real* b = rows + W * l;
+      transpose_rows8(r, {b, b + W, b + 2 * W, b + 3 * W, b + 4 * W, b + 5 * W, b + 6 * W, b + 7 * W});
+    }
+  } else {
+    for (; l + 4 <= m; l += 4) {
+      real* b = rows + W * l;
+      transpose_rows(load_row(o.c[0] + l), load_row(o.c[1] + l), load_row(o.c[2] + l),
+                     Friction ? load_row(o.c[3] + l) : zero, b, b + W, b + 2 * W, b + 3 * W);
+      if constexpr (Friction)
+        transpose_rows(load_row(o.c[4] + l), load_row(o.c[5] + l), zero, zero, b + 4, b + W + 4,
+                       b + 2 * W + 4, b + 3 * W + 4);
+    }
+  }
+  for (; l < m; ++l)
+    for (index_t c = 0; c < (Friction ? 6 : 3); ++c) rows[W * l + c] = o.c[c][l];
+}
+
 // Where wall w (floor, side or lid) meets a grain at (x, y, z) of radius r: the overlap (<= 0:
 // apart) and the unit normal pointing into the grain.
 inline void wall_gap(int w, real xi, real yi, real zi, real ri, real zf, real zl, real R,
@@ -401,24 +458,60 @@ inline WallForce wall_force(const PairParams& gw, real delta, real ri, real mi, 
 // upper loop (-fsplit-loops), and their exits mispredict on a pile whose lists are too many for
 // the predictor to learn step after step (1.20x mixed and 1.15x double on the 60,000-grain pile;
 // 0.98-1.01x on the 10,000-grain one, where it learns them, docs/performance.md).
+// A pair's row of results (PairView::res) as a vector, its bits, and the sums' vector.
+typedef real ResRow4 __attribute__((vector_size(4 * sizeof(real))));
+typedef real ResRow8 __attribute__((vector_size(8 * sizeof(real))));
+typedef real_bits ResBits4 __attribute__((vector_size(4 * sizeof(real))));
+typedef real_bits ResBits8 __attribute__((vector_size(8 * sizeof(real))));
+typedef accum SumRow4 __attribute__((vector_size(4 * sizeof(accum))));
+typedef accum SumRow8 __attribute__((vector_size(8 * sizeof(accum))));
+
+// Each slot's row is one vector: its force's sign bits flipped in the lower slots (-a exactly), its
+// torque times -r_i (-(r_i c) exactly, so s - r_i c and s + (-r_i) c agree to the bit), converted
+// to the sums' type and added, the padding adding zeros. Under offload, the same one lane at a time.
 template <bool Friction>
-inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t* pair,
-                      const real* pfx, const real* pfy, const real* pfz, const real* pcx,
-                      const real* pcy, const real* pcz, accum* s) {
+inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t* pair, const real* res,
+                      accum* s) {
+  constexpr index_t W = pair_res_width(Friction);
+#if TAPDEM_OFFLOAD
   const real_bits one = std::bit_cast<real_bits>(real(1));
   for (index_t j = 0; j < m; ++j) {
-    const index_t k = pair[row + j];
+    const real* r = res + W * pair[row + j];
     const real_bits below = static_cast<real_bits>(static_cast<std::uint32_t>(j - lo) >> 31) << (8 * sizeof(real) - 1);
     const real sgn = std::bit_cast<real>(one | below);  // -1 in the lower slots, else 1
-    s[0] += sgn * pfx[k];
-    s[1] += sgn * pfy[k];
-    s[2] += sgn * pfz[k];
+    s[0] += sgn * r[0];
+    s[1] += sgn * r[1];
+    s[2] += sgn * r[2];
     if constexpr (Friction) {
-      s[3] -= ri * pcx[k];
-      s[4] -= ri * pcy[k];
-      s[5] -= ri * pcz[k];
+      s[3] -= ri * r[3];
+      s[4] -= ri * r[4];
+      s[5] -= ri * r[5];
     }
   }
+#else
+  using V = std::conditional_t<Friction, ResRow8, ResRow4>;
+  using B = std::conditional_t<Friction, ResBits8, ResBits4>;
+  using A = std::conditional_t<Friction, SumRow8, SumRow4>;
+  constexpr real_bits kSign = real_bits(1) << (8 * sizeof(real) - 1);
+  V scale{};
+  B force_sign{};
+  for (index_t c = 0; c < 3; ++c) {
+    scale[c] = real(1);
+    force_sign[c] = kSign;
+    if constexpr (Friction) scale[3 + c] = -ri;
+  }
+  A sum{};
+  for (index_t j = 0; j < m; ++j) {
+    V r;  // not load_row: the base instance would return a vector wider than its registers
+    __builtin_memcpy(&r, res + W * pair[row + j], sizeof r);
+    // All ones in the lower slots, from the sign bit of j - lo (a select on j < lo makes GCC split
+    // the loop in two, whose exits mispredict: docs/performance.md).
+    const real_bits below = -static_cast<real_bits>(static_cast<std::uint32_t>(j - lo) >> 31);
+    const B t = reinterpret_cast<B>(r * scale) ^ (force_sign & below);  // a vector cast keeps the bits
+    sum += __builtin_convertvector(reinterpret_cast<V>(t), A);
+  }
+  for (index_t c = 0; c < (Friction ? 6 : 3); ++c) s[c] = sum[c];
+#endif
 }
 
 // Where pass 2 leaves a grain: its force and torque (and wall force for the ledger), then, with
@@ -595,7 +688,7 @@ template <TangentialMode Mode, bool Poly>
   constexpr bool kFriction = Mode != TangentialMode::none;
   const real *x = p.x, *y = p.y, *z = p.z, *rad = p.radius;
   const index_t *first = pv.first, *second = pv.second;
-  real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
+  real* res = pv.res;
   real *hx = pv.xi_x, *hy = pv.xi_y, *hz = pv.xi_z;
   unsigned char *hot = pv.hot, *live = pv.live;
   const bool known = live != nullptr && pv.live_known;
@@ -646,8 +739,8 @@ template <TangentialMode Mode, bool Poly>
     }
     for (index_t l = 0; l < mc; ++l) {
       const index_t k = clear[l];
-      pfx[k] = pfy[k] = pfz[k] = real(0);
-      if constexpr (kFriction) pcx[k] = pcy[k] = pcz[k] = hx[k] = hy[k] = hz[k] = real(0);
+      clear_pair<kFriction>(k, res);
+      if constexpr (kFriction) hx[k] = hy[k] = hz[k] = real(0);
     }
     if (live != nullptr) {
       for (index_t l = 0; l < mc; ++l) live[clear[l]] = 0;
@@ -660,7 +753,7 @@ template <TangentialMode Mode, bool Poly>
       const PairOut o = pair_law<Mode, Poly, true>(in, r2, true, kFriction ? sx[l] : real(0),
                                                    kFriction ? sy[l] : real(0), kFriction ? sz[l] : real(0),
                                                    gg, dt, mono_rstar, mono_mstar);
-      store_pair<kFriction>(touch[l], o, pfx, pfy, pfz, pcx, pcy, pcz, hx, hy, hz);
+      store_pair<kFriction>(touch[l], o, res, hx, hy, hz);
     }
     for (index_t l = 0; l < m; ++l) {
       // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
@@ -678,6 +771,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
                          const ForceParams& prm, real* fwall_z, const SecondHalf* kick, bool on_device) {
   (void)on_device;
   constexpr bool kFriction = Mode != TangentialMode::none;
+  constexpr index_t kRes = pair_res_width(kFriction);
   const index_t n = p.n, stride = nl.stride;
   const real *x = p.x, *y = p.y, *z = p.z, *vx = p.vx, *vy = p.vy, *vz = p.vz;
   const real *wx = p.wx, *wy = p.wy, *wz = p.wz, *rad = p.radius, *inv_mass = p.inv_mass;
@@ -687,7 +781,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
   const index_t *lower = pv.lower, *pair = pv.pair;
   const index_t *first = pv.first, *second = pv.second;
   const index_t np = pv.npairs;
-  real *pfx = pv.fx, *pfy = pv.fy, *pfz = pv.fz, *pcx = pv.cx, *pcy = pv.cy, *pcz = pv.cz;
+  real* res = pv.res;
   real *whx = wh.xi_x, *why = wh.xi_y, *whz = wh.xi_z;
   [[maybe_unused]] unsigned char* hot = pv.hot;
   real* fwz = fwall_z;
@@ -821,6 +915,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       for (index_t kb = k0; kb < dense_end; kb += kVector ? kStage : k1 - k0) {
         const index_t ke = kVector ? std::min<index_t>(kb + kStage, k1) : k1;
         [[maybe_unused]] PairStage st;
+        [[maybe_unused]] PairResults out;
         if constexpr (kVector) {
           // Stages pair k from the arrays.
           auto stage_scalar = [&](index_t k) {
@@ -960,9 +1055,8 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           const bool on = r2 < rsum * rsum;
           if constexpr (!kVector) {
             if (!on) {
-              pfx[k] = pfy[k] = pfz[k] = real(0);
+              clear_pair<kFriction>(k, res);
               if constexpr (kFriction) {
-                pcx[k] = pcy[k] = pcz[k] = real(0);
                 if (history_set(hx[k], hy[k], hz[k])) hx[k] = hy[k] = hz[k] = real(0);
               }
               continue;
@@ -974,9 +1068,19 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           const PairOut o = pair_law<Mode, Poly, kVector>(
               in, r2, on, kFriction ? hx[k] : real(0), kFriction ? hy[k] : real(0),
               kFriction ? hz[k] : real(0), gg, dt, mono_rstar, mono_mstar);
-          store_pair<kFriction>(k, o, pfx, pfy, pfz, pcx, pcy, pcz, hx, hy, hz);
-          if constexpr (kVector) block_touching += on ? 1 : 0;
+          if constexpr (kVector) {
+            stage_result<kFriction>(out, k - kb, o);
+            if constexpr (kFriction) {
+              hx[k] = o.hx;
+              hy[k] = o.hy;
+              hz[k] = o.hz;
+            }
+            block_touching += on ? 1 : 0;
+          } else {
+            store_pair<kFriction>(k, o, res, hx, hy, hz);
+          }
         }
+        if constexpr (kVector) results_to_rows<kFriction>(out, ke - kb, res + kRes * kb);
         touching += block_touching;
       }
     }
@@ -988,14 +1092,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
       const index_t e1 = static_cast<index_t>(std::lower_bound(cb + e0, ce, k1) - cb);
       for (index_t e = e0; e < e1; ++e) {
         const index_t k = cb[e], d = np + e;
-        pfx[d] = pfx[k];
-        pfy[d] = pfy[k];
-        pfz[d] = pfz[k];
-        if constexpr (kFriction) {
-          pcx[d] = pcx[k];
-          pcy[d] = pcy[k];
-          pcz[d] = pcz[k];
-        }
+        for (index_t c = 0; c < kRes; ++c) res[kRes * d + c] = res[kRes * k + c];
       }
     }
     if (pv.contacts != nullptr) pv.contacts[omp_get_thread_num()] = static_cast<index_t>(touching);
@@ -1032,8 +1129,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               const index_t l = i - ib;
               const real ri = Poly ? rad[i] : mono_r;
               accum s[6] = {0, 0, 0, 0, 0, 0};
-              slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
-                                   pcz, s);
+              slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, res, s);
               for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
               acc.fwall[l] = 0;
             }
@@ -1057,8 +1153,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               const index_t l = marked[u], i = ib + l;
               const real ri = Poly ? rad[i] : mono_r;
               accum s[6] = {0, 0, 0, 0, 0, 0};
-              slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
-                                   pcz, s);
+              slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, res, s);
               for (int c = 0; c < 6; ++c) acc.s[c][l] = s[c];
             }
           }
@@ -1157,8 +1252,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           const real zf = bx.z_floor[q], zl = bx.z_lid[q];
           const real vwall = Moving ? bx.vz[q] : real(0);
           accum s[6] = {0, 0, 0, 0, 0, 0};
-          slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, pfx, pfy, pfz, pcx, pcy,
-                               pcz, s);
+          slot_sums<kFriction>(i * stride, cnt[i], lower[i], ri, pair, res, s);
           accum fwall = 0;
           for (int w = 0; w < kNumWalls; ++w) {
             if ((w == kWallSide && !side) || (w == kWallLid && !lid)) continue;

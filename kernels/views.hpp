@@ -39,6 +39,9 @@ struct NeighborView {
   real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;  // [n*stride]
 };
 
+// The reals of a pair's row of results (PairView::res): force and torque in 8, force alone in 4.
+inline constexpr index_t pair_res_width(bool friction) { return friction ? 8 : 4; }
+
 // Newton's third law without atomics: each pair's force is computed once, by the grain with the
 // lower id (its "upper" slots, partner id above its own). Those pairs form one compact list, built
 // at each neighbor rebuild, so the force loop runs over contiguous pairs (SIMD lanes, GPU threads)
@@ -56,8 +59,11 @@ struct PairView {
   index_t *first = nullptr, *second = nullptr;  // [npairs] the pair's lower-id and higher-id grain
   index_t *slot = nullptr;      // [npairs] the pair's slot in its first grain's row (its history)
   index_t *scan = nullptr;      // [scan_partials(n)] scratch of link_pairs' scan (reduce.hpp)
-  real *fx = nullptr, *fy = nullptr, *fz = nullptr;  // [npairs] force on the first grain (0: no contact)
-  real *cx = nullptr, *cy = nullptr, *cz = nullptr;  // [npairs] n x F_t (torque / -r_self)
+  // [capacity * pair_res_width] each pair's results as one row: the force on the first grain (0: no
+  // contact), then with friction n x F_t (torque / -r_self), then zeros to the row's width. A
+  // grain's pair sums then read one row a slot, where six arrays cost six loads, six products and
+  // six conversions a slot (docs/performance.md).
+  real* res = nullptr;
   // [npairs] tangential history of each pair while the list stands, contiguous for the force loop;
   // the neighbor list's slots (xi_x of NeighborView) get it back before a rebuild or a host read.
   real *xi_x = nullptr, *xi_y = nullptr, *xi_z = nullptr;

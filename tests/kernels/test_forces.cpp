@@ -31,6 +31,7 @@ struct Pile {
   Lists old{1, 32}, nl{1, 32};
   std::vector<index_t> lower, offset, pair, first, second, slot, scan;
   std::vector<real> hist[3];
+  std::vector<real> rows;  // PairView::res of the last view
 
   Pile(bool mono, std::uint64_t seed) {
     std::mt19937_64 gen(seed);
@@ -65,7 +66,16 @@ struct Pile {
       for (auto& v : hist) v[k] = h(gen);
   }
 
-  // The pair view over this pile's list with the given result buffers and pack rows.
+  // The pair results of the last call into res[0..5] (force, torque), one array a component.
+  void unpack(std::vector<real>* res, TangentialMode mode) const {
+    const bool friction = mode != TangentialMode::none;
+    const index_t w = pair_res_width(friction);
+    for (index_t k = 0; k < np; ++k)
+      for (index_t c = 0; c < (friction ? 6 : 3); ++c) res[c][k] = rows[w * k + c];
+  }
+
+  // The pair view over this pile's list with the given result buffers (res[0..5] filled by unpack,
+  // res[6..8] the history) and pack rows.
   PairView view(std::vector<real>* res, real* pack, index_t pack_rows = 0, index_t reach = -1) {
     PairView v;
     v.stride = stride;
@@ -75,8 +85,8 @@ struct Pile {
     v.first = first.data(); v.second = second.data(); v.slot = slot.data();
     v.scan = scan.data();
     if (res != nullptr) {
-      v.fx = res[0].data(); v.fy = res[1].data(); v.fz = res[2].data();
-      v.cx = res[3].data(); v.cy = res[4].data(); v.cz = res[5].data();
+      rows.assign(first.size() * pair_res_width(true), real(0));
+      v.res = rows.data();
       v.xi_x = res[6].data(); v.xi_y = res[7].data(); v.xi_z = res[8].data();
     }
     v.pack = pack;
@@ -145,6 +155,7 @@ std::vector<real> forces(Pile& s, ForceIsa isa, index_t ring_rows, TangentialMod
   std::vector<index_t> counted(static_cast<std::size_t>(omp_get_max_threads()), 0);
   pv.contacts = counted.data();
   contact_forces(feat, p, s.nl.view(), pv, w, box, prm, nullptr, nullptr, false);
+  s.unpack(res, mode);
   if (contacts != nullptr) {
     *contacts = 0;
     for (const index_t c : counted) *contacts += c;
@@ -281,6 +292,7 @@ std::vector<real> one_step(Pile s, const std::vector<real>& last, ForceIsa isa, 
   SecondHalf kick{ip, TallyView{}, fused ? &first : nullptr};
   if (!fused) *moved2 = integrate_first_half(p, ip, false);
   contact_forces(feat, p, s.nl.view(), pv, w, box, prm, nullptr, &kick, false);
+  s.unpack(res, feat.tangential);
   if (fused) *moved2 = first.moved2;
   omp_set_num_threads(before);
   if (crossing != nullptr) {

@@ -452,12 +452,6 @@ inline WallForce wall_force(const PairParams& gw, real delta, real ri, real mi, 
   return f;
 }
 
-// A grain's pair sum in partner-id order into s (force, then torque): one loop, the lower
-// partners' results negated (a + (-b) is a - b to the last bit). The sign is built from the sign
-// bit of j - lo, not selected by j < lo: GCC 12 splits a loop at such a test into a lower and an
-// upper loop (-fsplit-loops), and their exits mispredict on a pile whose lists are too many for
-// the predictor to learn step after step (1.20x mixed and 1.15x double on the 60,000-grain pile;
-// 0.98-1.01x on the 10,000-grain one, where it learns them, docs/performance.md).
 // A pair's row of results (PairView::res) as a vector, its bits, and the sums' vector.
 typedef real ResRow4 __attribute__((vector_size(4 * sizeof(real))));
 typedef real ResRow8 __attribute__((vector_size(8 * sizeof(real))));
@@ -466,9 +460,16 @@ typedef real_bits ResBits8 __attribute__((vector_size(8 * sizeof(real))));
 typedef accum SumRow4 __attribute__((vector_size(4 * sizeof(accum))));
 typedef accum SumRow8 __attribute__((vector_size(8 * sizeof(accum))));
 
+// A grain's pair sum in partner-id order into s (force, then torque): one loop, the lower
+// partners' results negated (a + (-b) is a - b to the last bit). The sign is built from the sign
+// bit of j - lo, not selected by j < lo: GCC 12 splits a loop at such a test into a lower and an
+// upper loop (-fsplit-loops), and their exits mispredict on a pile whose lists are too many for
+// the predictor to learn step after step (1.20x mixed and 1.15x double on the 60,000-grain pile;
+// 0.98-1.01x on the 10,000-grain one, where it learns them, docs/performance.md).
 // Each slot's row is one vector: its force's sign bits flipped in the lower slots (-a exactly), its
 // torque times -r_i (-(r_i c) exactly, so s - r_i c and s + (-r_i) c agree to the bit), converted
 // to the sums' type and added, the padding adding zeros. Under offload, the same one lane at a time.
+// s starts at zero and gets the sums.
 template <bool Friction>
 inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t* pair, const real* res,
                       accum* s) {

@@ -21,7 +21,7 @@ import sys
 
 TARGET_PS = 2e9          # particle-steps/s the project aims at
 H100_BW = 3.35e12        # B/s, H100 SXM HBM3
-DEFAULT_BYTES = 1400.0   # B per particle-step: docs/performance.md's count for double state
+DEFAULT_BYTES = 1600.0   # B per particle-step: docs/performance.md's count for double state
 
 
 # ---- pour cache re-keying -------------------------------------------------------------------

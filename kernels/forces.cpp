@@ -193,6 +193,16 @@ TAPDEM_ALWAYS_INLINE PairOut pair_law(const PairInput& in, real r2, bool on, rea
   return o;
 }
 
+// Pair k's new tangential history (PairView's xi_x ... xi_z).
+template <bool Friction>
+TAPDEM_ALWAYS_INLINE void store_history(index_t k, const PairOut& o, real* hx, real* hy, real* hz) {
+  if constexpr (Friction) {
+    hx[k] = o.hx;
+    hy[k] = o.hy;
+    hz[k] = o.hz;
+  }
+}
+
 // Pair k's results into its row (PairView::res; the row's padding stays zero) and its new history.
 template <bool Friction>
 TAPDEM_ALWAYS_INLINE void store_pair(index_t k, const PairOut& o, real* res, real* hx, real* hy, real* hz) {
@@ -204,10 +214,8 @@ TAPDEM_ALWAYS_INLINE void store_pair(index_t k, const PairOut& o, real* res, rea
     r[3] = o.cx;
     r[4] = o.cy;
     r[5] = o.cz;
-    hx[k] = o.hx;
-    hy[k] = o.hy;
-    hz[k] = o.hz;
   }
+  store_history<Friction>(k, o, hx, hy, hz);
 }
 
 // Pair k's results zeroed (out of contact).
@@ -494,12 +502,14 @@ inline void slot_sums(index_t row, index_t m, index_t lo, real ri, const index_t
   using B = std::conditional_t<Friction, ResBits8, ResBits4>;
   using A = std::conditional_t<Friction, SumRow8, SumRow4>;
   constexpr real_bits kSign = real_bits(1) << (8 * sizeof(real) - 1);
-  V scale{};
-  B force_sign{};
-  for (index_t c = 0; c < 3; ++c) {
-    scale[c] = real(1);
-    force_sign[c] = kSign;
-    if constexpr (Friction) scale[3 + c] = -ri;
+  V scale;
+  B force_sign;
+  if constexpr (Friction) {
+    scale = V{1, 1, 1, -ri, -ri, -ri, 0, 0};
+    force_sign = B{kSign, kSign, kSign, 0, 0, 0, 0, 0};
+  } else {
+    scale = V{1, 1, 1, 0};
+    force_sign = B{kSign, kSign, kSign, 0};
   }
   A sum{};
   for (index_t j = 0; j < m; ++j) {
@@ -1071,11 +1081,7 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
               kFriction ? hz[k] : real(0), gg, dt, mono_rstar, mono_mstar);
           if constexpr (kVector) {
             stage_result<kFriction>(out, k - kb, o);
-            if constexpr (kFriction) {
-              hx[k] = o.hx;
-              hy[k] = o.hy;
-              hz[k] = o.hz;
-            }
+            store_history<kFriction>(k, o, hx, hy, hz);
             block_touching += on ? 1 : 0;
           } else {
             store_pair<kFriction>(k, o, res, hx, hy, hz);

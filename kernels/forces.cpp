@@ -229,6 +229,22 @@ TAPDEM_ALWAYS_INLINE void clear_pair(index_t k, real* res) {
 // contiguously: an 8-wide gather costs more than eight scalar loads on the CPUs measured
 // (docs/performance.md).
 constexpr index_t kStage = 64;
+
+// What the vector loop counts a block's contacts in. The smallest type in the loop sets GCC's
+// vectorisation factor, and the law is bound by the latency of its square roots and divisions, so a
+// narrow count puts several vectors of each value, and as many independent chains, in flight:
+// 32-bit lanes give double two vectors (1.07x with AVX2, 1.05x with AVX-512; 16-bit lanes gained no
+// more); float gets four 16-wide vectors with AVX-512 from 8-bit lanes (1.02-1.05x in `mixed`) and
+// two 8-wide ones with AVX2 from 16-bit lanes (1.01-1.03x; 8-bit lanes no more). A block's count,
+// at most kStage, fits each. docs/performance.md.
+#if TAPDEM_FORCE_VECTOR && defined(__AVX512F__)
+using ContactCount = std::conditional_t<sizeof(real) == 4, std::int8_t, index_t>;
+#elif TAPDEM_FORCE_VECTOR
+using ContactCount = std::conditional_t<sizeof(real) == 4, std::int16_t, index_t>;
+#else
+using ContactCount = index_t;
+#endif
+static_assert(kStage <= 127, "a block's contact count must fit ContactCount");
 struct PairStage {
   alignas(64) real dx[kStage], dy[kStage], dz[kStage], ux[kStage], uy[kStage], uz[kStage];
   alignas(64) real rsum[kStage], rprod[kStage], b[kStage], ax[kStage], ay[kStage], az[kStage];
@@ -1042,12 +1058,10 @@ void contact_forces_impl(const ParticleView& p, const NeighborView& nl, const Pa
           }
           for (; kr < ke; ++kr) stage_scalar(kr);
         }
-        // The block's pairs in contact, counted in 32-bit lanes: the smallest type in the loop
-        // sets GCC's vectorisation factor, so each double of the law takes two vectors and two
-        // independent chains of its square roots and divisions are in flight at once (the law is
-        // bound by their latency: 1.07x with AVX2, 1.05x with AVX-512; 16-bit lanes, four vectors
-        // per double, gained no more, docs/performance.md).
-        [[maybe_unused]] index_t block_touching = 0;
+        // The block's pairs in contact, counted in a type (ContactCount) whose width sets GCC's
+        // vectorisation factor, so that several independent chains of the law's square roots and
+        // divisions are in flight at once.
+        [[maybe_unused]] ContactCount block_touching = 0;
 #if TAPDEM_OFFLOAD
         TAPDEM_PARALLEL_FOR(on_device)
 #elif TAPDEM_FORCE_VECTOR

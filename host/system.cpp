@@ -254,7 +254,7 @@ void System::allocate() {
   cell_key_.assign(n, 0);
   cell_count_.assign(max_cells_, 0);
   cell_start_.assign(max_cells_ + 1, 0);
-  cell_sorted_.assign(n, 0);
+  cell_sorted_.assign(n + kSortedPad, 0);
   scan_partial_.assign(static_cast<std::size_t>(scan_partials(std::max(max_cells_, n_))), 0);
   scratch_real_.assign(n * static_cast<std::size_t>(std::max(stride_[0], stride_[1])), 0);
   scratch_index_.assign(scratch_real_.size(), 0);

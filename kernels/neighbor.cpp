@@ -209,6 +209,15 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
     // overflows is not ordered: the caller grows the rows and builds again.
     index_t spill = 0;  // where candidates go once the row is full
 #endif
+#if !TAPDEM_OFFLOAD
+    // The candidates of the nine runs copied into one list in chunks of kSortedPad (the copy
+    // past a run's end is overwritten by the next run or never read), then tested in one loop:
+    // a loop per run exited unpredictably after its few grains, nine times a grain.
+    constexpr index_t kMaxCandidates = 512;
+    index_t cand[kMaxCandidates + kSortedPad];
+    index_t nc = 0;
+    bool fits = true;
+#endif
     for (index_t dz = -1; dz <= 1; ++dz) {
       const index_t zz = cz + dz;
       if (zz < 0 || zz >= nz) continue;
@@ -221,6 +230,15 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
         const index_t row0 = base + (zz * ny + yy) * nx;
         const index_t a0 = start[row0 + std::max<index_t>(cx - 1, 0)];
         const index_t a1 = start[row0 + std::min<index_t>(cx + 1, nx - 1) + 1];
+#if !TAPDEM_OFFLOAD
+        if (fits && nc + (a1 - a0) <= kMaxCandidates) {
+          for (index_t o = 0; o < a1 - a0; o += kSortedPad)
+            for (index_t q = 0; q < kSortedPad; ++q) cand[nc + o + q] = sorted[a0 + o + q];
+          nc += a1 - a0;
+          continue;
+        }
+        fits = false;  // a crowded stencil (a pile squeezed into few cells): run by run
+#endif
         for (index_t a = a0; a < a1; ++a) {
           const index_t j = sorted[a];
           const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
@@ -238,6 +256,16 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
         }
       }
     }
+#if !TAPDEM_OFFLOAD
+    for (index_t c = 0; c < nc; ++c) {
+      const index_t j = cand[c];
+      const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
+      const real cut = ri + rad[j] + skin;
+      const bool hit = (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
+      *(m < stride ? idx + row + m : &spill) = j;
+      m += hit ? 1 : 0;
+    }
+#endif
 #if !TAPDEM_OFFLOAD
     if (m <= stride) order_by_id(idx + row, pid + row, m, id);
 #endif

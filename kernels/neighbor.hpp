@@ -17,13 +17,17 @@ struct CellGrid {
   index_t total_cells() const { return piles * ncell(); }
 };
 
+// Entries past the n of CellView::sorted that the host's list build may read (and ignores): it
+// copies each run of candidates in whole chunks of this many.
+inline constexpr index_t kSortedPad = 16;
+
 // Scratch of the cell sort, allocated once by the host for at most `max_cells` cells.
 struct CellView {
   index_t n = 0, max_cells = 0;
   index_t *key = nullptr;     // [n] cell of each grain
   index_t *count = nullptr;   // [max_cells]
   index_t *start = nullptr;   // [max_cells + 1] exclusive scan of count
-  index_t *sorted = nullptr;  // [n] grain indices in cell order, by id within a cell
+  index_t *sorted = nullptr;  // [n + kSortedPad] grain indices in cell order, by id within a cell
   index_t *scan = nullptr;    // [scan_partials(max_cells)] scratch of the scan (reduce.hpp)
 };
 

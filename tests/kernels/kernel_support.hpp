@@ -60,7 +60,7 @@ inline index_t build(Cloud& c, real skin, Lists& old, Lists& fresh, index_t max_
   real rmax = *std::max_element(c.r.begin(), c.r.end());
   CellGrid g = make_grid(lo, hi, 2 * rmax + skin, max_cells);
   const index_t n = p.n;
-  std::vector<index_t> key(n), count(max_cells), start(max_cells + 1), sorted(n);
+  std::vector<index_t> key(n), count(max_cells), start(max_cells + 1), sorted(n + kSortedPad);
   std::vector<index_t> scan(scan_partials(max_cells));
   CellView cv{n, max_cells, key.data(), count.data(), start.data(), sorted.data(), scan.data()};
   bin_particles(p, g, cv, false);

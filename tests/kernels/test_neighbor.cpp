@@ -91,6 +91,26 @@ TEST(NeighborList, RowsLongerThanTheRankBufferAndOverflowingRows) {
   }
 }
 
+TEST(NeighborList, StencilsWithMoreCandidatesThanTheHostGathers) {
+  // The host build gathers up to 512 candidates a grain into one list; beyond that it tests the
+  // rest run by run. 700 mutual neighbours in one cell: every candidate past the list.
+  Cloud c;
+  std::mt19937_64 gen(6);
+  std::uniform_real_distribution<double> u(0, 2e-4);
+  for (int i = 0; i < 700; ++i) c.add(u(gen), u(gen), u(gen), 0.5e-3, (i * 311) % 700);
+  expect_matches_brute_force(c, 0.1e-3, "699 partners a row, one cell", 100000, 704);
+  // A lattice on an 8-cell grid: each stencil holds the whole pile, 1,728 candidates, so its first
+  // runs go into the list and the later ones are tested run by run.
+  Cloud d;
+  std::mt19937_64 gen2(7);
+  std::uniform_real_distribution<double> j(-1e-5, 1e-5);
+  int k = 0;
+  for (int a = 0; a < 12; ++a)
+    for (int b = 0; b < 12; ++b)
+      for (int e = 0; e < 12; ++e) d.add(a * 1e-3 + j(gen2), b * 1e-3 + j(gen2), e * 1e-3 + j(gen2), 0.5e-3, k++);
+  expect_matches_brute_force(d, 0.25e-3, "lattice on an 8-cell grid", 8);
+}
+
 TEST(NeighborList, GrainsExactlyOnCellFaces) {
   // Pitch equal to the cell edge puts every grain on a face of the grid.
   Cloud c;

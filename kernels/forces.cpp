@@ -234,9 +234,9 @@ constexpr index_t kStage = 64;
 // vectorisation factor, and the law is bound by the latency of its square roots and divisions, so a
 // narrow count puts several vectors of each value, and as many independent chains, in flight:
 // 32-bit lanes give double two vectors (1.07x with AVX2, 1.05x with AVX-512; 16-bit lanes gained no
-// more); float gets four 16-wide vectors with AVX-512 from 8-bit lanes (1.02-1.05x in `mixed`) and
-// two 8-wide ones with AVX2 from 16-bit lanes (1.01-1.03x; 8-bit lanes no more). A block's count,
-// at most kStage, fits each. docs/performance.md.
+// more); float gets four 16-wide vectors with AVX-512 from 8-bit lanes (`mixed`: 1.025x settled,
+// 1.03x on a tap) and two 8-wide ones with AVX2 from 16-bit lanes (1.00-1.03x; 8-bit lanes no
+// more). A block's count, at most kStage, fits each. docs/performance.md.
 #if TAPDEM_FORCE_VECTOR && defined(__AVX512F__)
 using ContactCount = std::conditional_t<sizeof(real) == 4, std::int8_t, index_t>;
 #elif TAPDEM_FORCE_VECTOR

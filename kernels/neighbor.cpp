@@ -17,6 +17,14 @@ inline index_t clamp_cell(real u, index_t n) {
   return c < 0 ? 0 : (c >= n ? n - 1 : c);
 }
 
+// Whether candidate j lies within the cut-off of grain i (at xi, yi, zi, radius ri), never i itself.
+inline bool within_cut(index_t i, real xi, real yi, real zi, real ri, index_t j, const real* x,
+                       const real* y, const real* z, const real* rad, real skin) {
+  const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
+  const real cut = ri + rad[j] + skin;
+  return (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
+}
+
 // Partner j (id jid) into the first m + 1 places of a row whose first m are in partner-id order;
 // a tie goes after its equals.
 inline void insert_by_id(index_t* idx, index_t* pid, index_t m, index_t j, index_t jid) {
@@ -208,8 +216,10 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
     // and kept by counting it; the hits are then put in partner-id order by rank. A row that
     // overflows is not ordered: the caller grows the rows and builds again.
     index_t spill = 0;  // where candidates go once the row is full
-#endif
-#if !TAPDEM_OFFLOAD
+    auto take = [&](index_t j) {
+      *(m < stride ? idx + row + m : &spill) = j;
+      m += within_cut(i, xi, yi, zi, ri, j, x, y, z, rad, skin) ? 1 : 0;
+    };
     // The candidates of the nine runs copied into one list in chunks of kSortedPad (the copy
     // past a run's end is overwritten by the next run or never read), then tested in one loop:
     // a loop per run exited unpredictably after its few grains, nine times a grain.
@@ -238,35 +248,20 @@ index_t build_neighbors(const ParticleView& p, const CellGrid& g, const CellView
           continue;
         }
         fits = false;  // a crowded stencil (a pile squeezed into few cells): run by run
-#endif
+        for (index_t a = a0; a < a1; ++a) take(sorted[a]);
+#else
         for (index_t a = a0; a < a1; ++a) {
           const index_t j = sorted[a];
-          const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
-          const real cut = ri + rad[j] + skin;
-          const bool hit = (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
-#if TAPDEM_OFFLOAD
-          if (!hit) continue;
+          if (!within_cut(i, xi, yi, zi, ri, j, x, y, z, rad, skin)) continue;
           // Insertion by partner id keeps the row sorted as it grows.
           if (m < stride) insert_by_id(idx + row, pid + row, m, j, id[j]);
           ++m;
-#else
-          *(m < stride ? idx + row + m : &spill) = j;
-          m += hit ? 1 : 0;
-#endif
         }
+#endif
       }
     }
 #if !TAPDEM_OFFLOAD
-    for (index_t c = 0; c < nc; ++c) {
-      const index_t j = cand[c];
-      const real ddx = xi - x[j], ddy = yi - y[j], ddz = zi - z[j];
-      const real cut = ri + rad[j] + skin;
-      const bool hit = (ddx * ddx + ddy * ddy + ddz * ddz < cut * cut) & (j != i);
-      *(m < stride ? idx + row + m : &spill) = j;
-      m += hit ? 1 : 0;
-    }
-#endif
-#if !TAPDEM_OFFLOAD
+    for (index_t c = 0; c < nc; ++c) take(cand[c]);
     if (m <= stride) order_by_id(idx + row, pid + row, m, id);
 #endif
     most = std::max(most, m);

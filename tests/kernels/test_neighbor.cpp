@@ -45,6 +45,28 @@ void expect_matches_brute_force(Cloud& c, real skin, const char* what, index_t m
   EXPECT_EQ(mismatches, 0) << what;
 }
 
+// `count` grains of radius 0.5 mm within a 0.2 mm cube, all mutual neighbours; grain i gets id
+// (i * id_step) % count, so ids do not follow memory order.
+Cloud clump(int count, unsigned seed, int id_step) {
+  Cloud c;
+  std::mt19937_64 gen(seed);
+  std::uniform_real_distribution<double> u(0, 2e-4);
+  for (int i = 0; i < count; ++i) c.add(u(gen), u(gen), u(gen), 0.5e-3, (i * id_step) % count);
+  return c;
+}
+
+// Touching 1 mm grains on a 12 x 12 x 12 lattice, each jittered by up to 10 um.
+Cloud jittered_lattice(unsigned seed) {
+  Cloud c;
+  std::mt19937_64 gen(seed);
+  std::uniform_real_distribution<double> j(-1e-5, 1e-5);
+  int k = 0;
+  for (int a = 0; a < 12; ++a)
+    for (int b = 0; b < 12; ++b)
+      for (int d = 0; d < 12; ++d) c.add(a * 1e-3 + j(gen), b * 1e-3 + j(gen), d * 1e-3 + j(gen), 0.5e-3, k++);
+  return c;
+}
+
 TEST(NeighborList, RandomMatchesBruteForce) {
   Cloud c;
   std::mt19937_64 gen(1);
@@ -54,13 +76,7 @@ TEST(NeighborList, RandomMatchesBruteForce) {
 }
 
 TEST(NeighborList, DenseMatchesBruteForce) {
-  Cloud c;
-  std::mt19937_64 gen(2);
-  std::uniform_real_distribution<double> j(-1e-5, 1e-5);
-  int k = 0;
-  for (int a = 0; a < 12; ++a)
-    for (int b = 0; b < 12; ++b)
-      for (int d = 0; d < 12; ++d) c.add(a * 1e-3 + j(gen), b * 1e-3 + j(gen), d * 1e-3 + j(gen), 0.5e-3, k++);
+  Cloud c = jittered_lattice(2);
   expect_matches_brute_force(c, 0.25e-3, "dense lattice, touching grains");
 }
 
@@ -76,10 +92,7 @@ TEST(NeighborList, AllInOneCellMatchesBruteForce) {
 TEST(NeighborList, RowsLongerThanTheRankBufferAndOverflowingRows) {
   // 100 mutual neighbours: rows of 99 partners, more than the host's rank ordering takes (64), so
   // they are ordered by its insertion instead.
-  Cloud c;
-  std::mt19937_64 gen(5);
-  std::uniform_real_distribution<double> u(0, 2e-4);
-  for (int i = 0; i < 100; ++i) c.add(u(gen), u(gen), u(gen), 0.5e-3, (i * 37) % 100);
+  Cloud c = clump(100, 5, 37);
   expect_matches_brute_force(c, 0.1e-3, "99 partners a row", 100000, 128);
   // Rows exactly full: no candidate tested after the last hit may take its slot.
   expect_matches_brute_force(c, 0.1e-3, "99 partners in rows of 99", 100000, 99);
@@ -94,20 +107,11 @@ TEST(NeighborList, RowsLongerThanTheRankBufferAndOverflowingRows) {
 TEST(NeighborList, StencilsWithMoreCandidatesThanTheHostGathers) {
   // The host build gathers up to 512 candidates a grain into one list; beyond that it tests the
   // rest run by run. 700 mutual neighbours in one cell: every candidate past the list.
-  Cloud c;
-  std::mt19937_64 gen(6);
-  std::uniform_real_distribution<double> u(0, 2e-4);
-  for (int i = 0; i < 700; ++i) c.add(u(gen), u(gen), u(gen), 0.5e-3, (i * 311) % 700);
+  Cloud c = clump(700, 6, 311);
   expect_matches_brute_force(c, 0.1e-3, "699 partners a row, one cell", 100000, 704);
   // A lattice on an 8-cell grid: each stencil holds the whole pile, 1,728 candidates, so its first
-  // runs go into the list and the later ones are tested run by run.
-  Cloud d;
-  std::mt19937_64 gen2(7);
-  std::uniform_real_distribution<double> j(-1e-5, 1e-5);
-  int k = 0;
-  for (int a = 0; a < 12; ++a)
-    for (int b = 0; b < 12; ++b)
-      for (int e = 0; e < 12; ++e) d.add(a * 1e-3 + j(gen2), b * 1e-3 + j(gen2), e * 1e-3 + j(gen2), 0.5e-3, k++);
+  // run (432) goes into the list and the later ones are tested run by run.
+  Cloud d = jittered_lattice(7);
   expect_matches_brute_force(d, 0.25e-3, "lattice on an 8-cell grid", 8);
 }
 

@@ -395,12 +395,11 @@ TAPDEM_ALWAYS_INLINE void stage_result(PairResults& out, index_t l, const PairOu
   }
 }
 
-// The block's m results to rows from `rows` on, by transposes: eight pairs a time in float with
-// friction (an 8 x 8 transpose, rows 6 and 7 the zero padding), four otherwise (4 x 4, twice for
-// double's two half rows with friction), the remainder one by one.
-template <bool Friction>
-inline void results_to_rows(const PairResults& o, index_t m, real* rows) {
-  constexpr index_t W = pair_res_width(Friction);
+// Results 0 ... m-1 of `o` to the rows row(0) ... row(m-1), by transposes: eight pairs a time in
+// float with friction (an 8 x 8 transpose, rows 6 and 7 the zero padding), four otherwise (4 x 4,
+// twice for double's two half rows with friction), the remainder one by one.
+template <bool Friction, class RowOf>
+TAPDEM_ALWAYS_INLINE void results_to(const PairResults& o, index_t m, RowOf row) {
   index_t l = 0;
   const Row zero = {0, 0, 0, 0};
   if constexpr (Friction && kWideRows) {
@@ -409,21 +408,27 @@ inline void results_to_rows(const PairResults& o, index_t m, real* rows) {
       const Row8 r[8] = {load_row<Row8>(o.c[0] + l), load_row<Row8>(o.c[1] + l), load_row<Row8>(o.c[2] + l),
                          load_row<Row8>(o.c[3] + l), load_row<Row8>(o.c[4] + l), load_row<Row8>(o.c[5] + l),
                          z8, z8};
-      real* b = rows + W * l;
-      transpose_rows8(r, {b, b + W, b + 2 * W, b + 3 * W, b + 4 * W, b + 5 * W, b + 6 * W, b + 7 * W});
+      transpose_rows8(r, {row(l), row(l + 1), row(l + 2), row(l + 3), row(l + 4), row(l + 5), row(l + 6),
+                          row(l + 7)});
     }
   } else {
     for (; l + 4 <= m; l += 4) {
-      real* b = rows + W * l;
+      real *b0 = row(l), *b1 = row(l + 1), *b2 = row(l + 2), *b3 = row(l + 3);
       transpose_rows(load_row(o.c[0] + l), load_row(o.c[1] + l), load_row(o.c[2] + l),
-                     Friction ? load_row(o.c[3] + l) : zero, b, b + W, b + 2 * W, b + 3 * W);
+                     Friction ? load_row(o.c[3] + l) : zero, b0, b1, b2, b3);
       if constexpr (Friction)
-        transpose_rows(load_row(o.c[4] + l), load_row(o.c[5] + l), zero, zero, b + 4, b + W + 4,
-                       b + 2 * W + 4, b + 3 * W + 4);
+        transpose_rows(load_row(o.c[4] + l), load_row(o.c[5] + l), zero, zero, b0 + 4, b1 + 4, b2 + 4, b3 + 4);
     }
   }
   for (; l < m; ++l)
-    for (index_t c = 0; c < (Friction ? 6 : 3); ++c) rows[W * l + c] = o.c[c][l];
+    for (index_t c = 0; c < (Friction ? 6 : 3); ++c) row(l)[c] = o.c[c][l];
+}
+
+// A block's m results to the consecutive rows from `rows` on.
+template <bool Friction>
+inline void results_to_rows(const PairResults& o, index_t m, real* rows) {
+  constexpr index_t W = pair_res_width(Friction);
+  results_to<Friction>(o, m, [rows](index_t l) { return rows + W * l; });
 }
 
 // Where wall w (floor, side or lid) meets a grain at (x, y, z) of radius r: the overlap (<= 0:
@@ -713,6 +718,7 @@ template <TangentialMode Mode, bool Poly>
 [[gnu::noinline]] index_t sparse_pairs(index_t k0, index_t k1, const ParticleView& p, const PairView& pv,
                                        const ForceParams& prm) {
   constexpr bool kFriction = Mode != TangentialMode::none;
+  constexpr index_t kRes = pair_res_width(kFriction);
   const real *x = p.x, *y = p.y, *z = p.z, *rad = p.radius;
   const index_t *first = pv.first, *second = pv.second;
   real* res = pv.res;
@@ -723,14 +729,18 @@ template <TangentialMode Mode, bool Poly>
   const real dt = prm.dt, mono_r = prm.mono_radius;
   const real mono_rstar = mono_r * real(0.5), mono_mstar = prm.mono_mass * real(0.5);
   index_t touching = 0;
-  for (index_t kb = k0; kb < k1; kb += kStage) {
-    const index_t ke = std::min<index_t>(kb + kStage, k1);
-    index_t touch[kStage], clear[kStage];
+  // The pairs are tested in chunks, and a block's touching pairs are evaluated once the next chunk
+  // could overflow its lists, so the law's loop runs whole vectors of them: evaluated per 64 pairs
+  // tested, the few touching pairs of a block in flight ran the loop's scalar remainder.
+  constexpr index_t kChunk = 16;
+  static_assert(kStage % kChunk == 0, "a flush's lists hold whole chunks");
+  index_t touch[kStage], clear[kStage];
+  for (index_t kb = k0; kb < k1;) {
     index_t m = 0, mc = 0;
     // Both counts by bitwise operations on the tests: with `&&`, GCC 12 branched on each pair's
     // contact, an outcome the predictor cannot learn once a thread holds many pairs.
-    auto test = [&](auto kn) {
-      for (index_t k = kb; k < ke; ++k) {
+    auto test = [&](index_t c0, index_t c1, auto kn) {
+      for (index_t k = c0; k < c1; ++k) {
         const index_t i = first[k], j = second[k];
         const real dx = x[i] - x[j], dy = y[i] - y[j], dz = z[i] - z[j];
         const real rs = Poly ? rad[i] + rad[j] : mono_r + mono_r;
@@ -745,10 +755,14 @@ template <TangentialMode Mode, bool Poly>
           mc += on ^ 1;
       }
     };
-    if (known)
-      test(std::true_type{});
-    else
-      test(std::false_type{});
+    while (kb < k1 && m <= kStage - kChunk && mc <= kStage - kChunk) {
+      const index_t ke = std::min<index_t>(kb + kChunk, k1);
+      if (known)
+        test(kb, ke, std::true_type{});
+      else
+        test(kb, ke, std::false_type{});
+      kb = ke;
+    }
     PairStage st;
     alignas(64) real sx[kStage], sy[kStage], sz[kStage];
     for (index_t l = 0; l < m; ++l) {
@@ -773,6 +787,10 @@ template <TangentialMode Mode, bool Poly>
       for (index_t l = 0; l < mc; ++l) live[clear[l]] = 0;
       for (index_t l = 0; l < m; ++l) live[touch[l]] = 1;
     }
+    // The results are staged and then written to their rows by transposes: stored from the loop,
+    // a row's fields were a scatter with a stride GCC 12 has no instruction for, and it left the
+    // whole loop scalar.
+    PairResults out;
 #pragma omp simd
     for (index_t l = 0; l < m; ++l) {
       const PairInput in = staged_pair<Poly, kFriction>(st, l, mono_r);
@@ -780,8 +798,10 @@ template <TangentialMode Mode, bool Poly>
       const PairOut o = pair_law<Mode, Poly, true>(in, r2, true, kFriction ? sx[l] : real(0),
                                                    kFriction ? sy[l] : real(0), kFriction ? sz[l] : real(0),
                                                    gg, dt, mono_rstar, mono_mstar);
-      store_pair<kFriction>(touch[l], o, res, hx, hy, hz);
+      stage_result<kFriction>(out, l, o);
+      store_history<kFriction>(touch[l], o, hx, hy, hz);
     }
+    results_to<kFriction>(out, m, [&](index_t l) { return res + kRes * touch[l]; });
     for (index_t l = 0; l < m; ++l) {
       // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
       __atomic_store_n(hot + first[touch[l]], static_cast<unsigned char>(1), __ATOMIC_RELAXED);

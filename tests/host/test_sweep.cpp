@@ -367,8 +367,13 @@ TEST(Sweep, OneRankKilledMidSweepThenRerunGivesTheSameAggregate) {
               victim_run, WIFEXITED(st) ? WEXITSTATUS(st) : -1, cut_wall, slurp(log).c_str());
   EXPECT_NE(WIFEXITED(st) ? WEXITSTATUS(st) : -1, 0);
   // The killed rank's run went with it (PR_SET_PDEATHSIG), and so did the others' once mpirun aborted.
-  std::this_thread::sleep_for(std::chrono::milliseconds(500));
-  EXPECT_TRUE(find_processes({"sweep", std::string("exec\0", 5) + cut}).empty());
+  // Polled: on a loaded machine the children's exits can trail mpirun's by more than a fixed wait.
+  std::vector<pid_t> left = find_processes({"sweep", std::string("exec\0", 5) + cut});
+  for (const auto w0 = Clock::now(); !left.empty() && seconds_since(w0) < 10;) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    left = find_processes({"sweep", std::string("exec\0", 5) + cut});
+  }
+  EXPECT_TRUE(left.empty()) << left.size() << " child run(s) still alive 10 s after mpirun exited";
   const SweepPlan plan = read_sweep_dir(cut);
   int unfinished = 0;
   for (const SweepRun& run : plan.runs) {

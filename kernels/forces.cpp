@@ -787,9 +787,9 @@ template <TangentialMode Mode, bool Poly>
       for (index_t l = 0; l < mc; ++l) live[clear[l]] = 0;
       for (index_t l = 0; l < m; ++l) live[touch[l]] = 1;
     }
-    // The results are staged and then written to their rows by transposes: stored from the loop,
-    // a row's fields were a scatter with a stride GCC 12 has no instruction for, and it left the
-    // whole loop scalar.
+    // The results and histories are staged, then written to their pairs (the rows by transposes):
+    // stored from the loop, a row's fields were a scatter with a stride GCC 12 has no instruction
+    // for, and AVX2 has no scatter at all, and either left the whole loop scalar.
     PairResults out;
 #pragma omp simd
     for (index_t l = 0; l < m; ++l) {
@@ -799,9 +799,21 @@ template <TangentialMode Mode, bool Poly>
                                                    kFriction ? sy[l] : real(0), kFriction ? sz[l] : real(0),
                                                    gg, dt, mono_rstar, mono_mstar);
       stage_result<kFriction>(out, l, o);
-      store_history<kFriction>(touch[l], o, hx, hy, hz);
+      if constexpr (kFriction) {
+        sx[l] = o.hx;
+        sy[l] = o.hy;
+        sz[l] = o.hz;
+      }
     }
     results_to<kFriction>(out, m, [&](index_t l) { return res + kRes * touch[l]; });
+    if constexpr (kFriction) {
+      for (index_t l = 0; l < m; ++l) {
+        const index_t k = touch[l];
+        hx[k] = sx[l];
+        hy[k] = sy[l];
+        hz[k] = sz[l];
+      }
+    }
     for (index_t l = 0; l < m; ++l) {
       // Another thread may mark the same grain: a relaxed atomic store (a plain one here).
       __atomic_store_n(hot + first[touch[l]], static_cast<unsigned char>(1), __ATOMIC_RELAXED);

@@ -18,6 +18,19 @@ foreach(part kernels host analysis)
     gtest_discover_tests(test_${part} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900 ENVIRONMENT OMP_WAIT_POLICY=passive)
   endif()
 endforeach()
+# The vector force instances' pair loops compiled to vector code (a scalar loop keeps the bits, so
+# no GoogleTest sees it): packed square roots or divisions in each, from the objects' disassembly.
+find_program(TAPDEM_PYTHON3 python3)
+foreach(inst avx512:zmm avx512_frictionless:zmm avx2:ymm avx2_frictionless:ymm)
+  string(REPLACE ":" ";" parts ${inst})
+  list(GET parts 0 obj)
+  list(GET parts 1 reg)
+  if(TARGET tapdem_forces_${obj} AND TAPDEM_PYTHON3 AND CMAKE_OBJDUMP)
+    add_test(NAME Codegen.LawInVectors_${obj}
+             COMMAND ${TAPDEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/check_vector_code.py ${CMAKE_OBJDUMP} ${reg}
+                     $<TARGET_OBJECTS:tapdem_forces_${obj}>)
+  endif()
+endforeach()
 if(TAPDEM_BUILD_FUZZ)
   add_subdirectory(fuzz)
 endif()

@@ -21,10 +21,12 @@ endforeach()
 # The vector force instances' pair loops compiled to vector code (a scalar loop keeps the bits, so
 # no GoogleTest sees it): packed square roots or divisions in each, from the objects' disassembly.
 find_program(TAPDEM_PYTHON3 python3)
-foreach(inst avx512:zmm avx512_frictionless:zmm avx2:ymm avx2_frictionless:ymm)
-  string(REPLACE ":" ";" parts ${inst})
-  list(GET parts 0 obj)
-  list(GET parts 1 reg)
+foreach(obj avx512 avx512_frictionless avx2 avx2_frictionless)
+  if(obj MATCHES "^avx512")
+    set(reg zmm)
+  else()
+    set(reg ymm)
+  endif()
   if(TARGET tapdem_forces_${obj} AND TAPDEM_PYTHON3 AND CMAKE_OBJDUMP)
     add_test(NAME Codegen.LawInVectors_${obj}
              COMMAND ${TAPDEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/check_vector_code.py ${CMAKE_OBJDUMP} ${reg}

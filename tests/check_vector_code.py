@@ -28,8 +28,9 @@ def main():
             elif name and "\t" in line:
                 funcs[name][0] += 1
                 funcs[name][1] += 1 if packed.search(line) else 0
-        # The outer contact_forces_impl only opens the parallel region; its loops are in the body.
-        loops = {k: v for k, v in funcs.items() if "sparse_pairs<" in k or v[0] > 1000}
+        # The outer contact_forces_impl only opens the parallel region; its loops are in the body
+        # GCC outlines from it (`._omp_fn`).
+        loops = {k: v for k, v in funcs.items() if "sparse_pairs<" in k or "._omp_fn" in k}
         if not loops:
             print(f"{obj}: no pair-loop function found")
             failed += 1
